@@ -1,0 +1,1 @@
+"""Baseline solvers (independent of ``jaxadmm``) for the benchmark problems."""

@@ -1,0 +1,126 @@
+"""Command line: `jaxadmm solve [CONFIG] ...` and `jaxadmm view RUN_DIR ...`.
+
+Exit codes: 0 converged (or viewer closed), 1 solved but not converged (the result is still
+saved, marked with its status), 2 bad input (one line on stderr, nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+
+def _error(msg: str) -> int:
+    print(f"jaxadmm: error: {msg}", file=sys.stderr)
+    return 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit code 2, no usage dump
+        print(f"jaxadmm: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="jaxadmm", description="Distributed trajectory optimization for "
+                "cooperative transport of cable-suspended loads.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    s = sub.add_parser("solve", help="solve a team problem (default: the built-in 3-quadrotor "
+                       "experiment)")
+    s.add_argument("config", nargs="?", help="TOML config (default: built-in r19_3quad)")
+    s.add_argument("--method", choices=("admm", "admm-parallel", "joint"))
+    s.add_argument("--out", help="output directory (default runs/<config name>/)")
+    s.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value (repeatable)")
+    s.add_argument("--force", action="store_true", help="overwrite existing results")
+    s.add_argument("--view", action="store_true", help="show the solve live in the viewer")
+    s.add_argument("--quiet", action="store_true", help="no per-iteration lines")
+    v = sub.add_parser("view", help="serve the 3-D viewer of a run or batch directory")
+    v.add_argument("run_dir")
+    v.add_argument("--host", default="127.0.0.1")
+    v.add_argument("--port", type=int, default=8080)
+    v.add_argument("--export", metavar="FILE.html", help="write a self-contained HTML file")
+    return p
+
+
+def print_history(sol) -> None:
+    """One line per outer iteration from the solve's history."""
+    h = sol.history
+    for i in range(sol.outer_iterations):
+        extra = ""
+        if "dual_residual" in h:
+            extra = f"  dual {h['dual_residual'][i]:.3e}  penalty {h['penalty'][i]:.1e}"
+        print(f"  outer {i + 1:3d}  max|c| {h['max_violation'][i]:.3e}  cost {h['cost'][i]:.6f}"
+              f"{extra}", flush=True)
+
+
+def cmd_solve(args) -> int:
+    import jaxadmm
+    from jaxadmm import admm, io
+    from jaxadmm.cache import enable_compilation_cache
+
+    try:
+        config = jaxadmm.load_config(args.config, args.set)
+        method = args.method or config.solver["method"]
+        out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / config.name
+        io.check_writable(out, args.force)
+    except (jaxadmm.ConfigError, io.OutputExistsError) as e:
+        return _error(str(e))
+    cache = enable_compilation_cache()
+    live = None
+    if args.view and method != "joint":
+        # live updates come from a host callback compiled into the loop; only --view pays for it
+        from jaxadmm.viewer import LiveView
+
+        live = LiveView(dt=config.dt)
+        admm.set_progress_hook(lambda i, v, d, c, p, XL, XA: live.update(int(i), XL, XA, float(v),
+                                                                          float(c)))
+    print(f"jaxadmm solve: {config.name} ({config.problem['num_agents']} "
+          f"{config.problem['agent']}s, {config.problem['cable_model']} model, N = "
+          f"{config.problem['knots']}), method {method}", flush=True)
+    print(f"  compiling (persistent cache: {cache or 'off'}) and solving ...", flush=True)
+    try:
+        sol = jaxadmm.solve(config, method, progress=live is not None)
+    finally:
+        admm.set_progress_hook(None)
+    if not args.quiet:
+        print_history(sol)
+    io.save(sol, out, force=args.force)
+    print(f"  status {sol.status}; outer iterations {sol.outer_iterations}; cost {sol.cost:.6f};"
+          f" max|c| {sol.max_violation:.2e}; cable length error {sol.max_cable_length_error_m:.2e}"
+          f" m\n  compile {sol.compile_time_s:.2f} s, solve {sol.solve_time_s * 1e3:.1f} ms"
+          f"\n  wrote {out}/ (result.npz, summary.json, trajectories.png, violation.png)",
+          flush=True)
+    if live is not None:
+        print("  live view stays open; Ctrl-C to stop", flush=True)
+        try:
+            import time
+
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            live.close()
+    return 0 if sol.converged else 1
+
+
+def cmd_view(args) -> int:
+    from jaxadmm.viewer import view_command
+
+    return view_command(args.run_dir, host=args.host, port=args.port, export=args.export)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "solve":
+            return cmd_solve(args)
+        return cmd_view(args)
+    except KeyboardInterrupt:
+        return _error("interrupted")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,304 @@
+"""Problem configuration: TOML files, validated before anything is compiled.
+
+`load_config(path, overrides)` reads a TOML file (or the built-in default), applies
+`section.key=value` overrides, checks every field against `SCHEMA` and returns a `Config`.
+Every problem is reported as one `ConfigError` (a ValueError) line: "FILE: section.key: reason".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import tomllib
+from importlib import resources
+from types import MappingProxyType
+from typing import Any, Callable
+
+from jaxadmm.integrators import INTEGRATORS
+from jaxadmm.models import CABLE_MODELS
+
+AGENTS = ("quadrotor", "double_integrator")
+METHODS = ("admm", "admm-parallel", "joint")
+GUESSES = ("static", "hover", "constant", "uniform")
+PENALTY_SCHEDULES = ("geometric", "adaptive")
+DEFAULT_CONFIG = "r19_3quad"
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be solved; the message names the file, field and reason."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """kind: 'int' | 'float' | 'bool' | 'str' | 'vector' | 'weight' (scalar or list);
+    choices: allowed strings; low/high: bounds; strict: exclusive low bound; optional: may be
+    absent (None)."""
+
+    kind: str
+    default: Any = None
+    choices: tuple = ()
+    low: float | None = None
+    high: float | None = None
+    strict: bool = False
+    optional: bool = False
+    doc: str = ""
+
+
+F = Field
+POS = dict(low=0.0, strict=True)
+NONNEG = dict(low=0.0)
+
+SCHEMA: dict[str, dict[str, Field]] = {
+    "problem": {
+        "agent": F("str", "quadrotor", choices=AGENTS, doc="agent model"),
+        "dim": F("int", 3, choices=(2, 3), doc="spatial dimension (quadrotors need 3)"),
+        "num_agents": F("int", 3, low=1, high=64, doc="b"),
+        "cable_model": F("str", "force", choices=CABLE_MODELS),
+        "integrator": F("str", "rk3", choices=INTEGRATORS),
+        "horizon": F("float", 5.0, **POS, doc="tf in seconds"),
+        "knots": F("int", 15, low=2, high=2001, doc="N, dt = horizon/(N-1)"),
+        "report_compat": F("bool", False, doc="reproduce the R19 code's two model defects"),
+        "attitude_error": F("bool", False, doc="quaternion error vec(q_ref⁻¹ q) in agent costs"),
+        "terminal_goal": F("bool", False, doc="x_N = x_goal for every body"),
+        "dtype": F("str", "float64", choices=("float64", "float32")),
+    },
+    "formation": {
+        "radius": F("float", 0.9428090415820634, **NONNEG),
+        "height": F("float", 4.0 / 3.0, **POS),
+        "azimuth_offset": F("float", 0.0, doc="radians"),
+        "cable_length": F("weight", None, optional=True, **POS,
+                          doc="scalar or one per agent; default sqrt(radius² + height²)"),
+        "load_start": F("vector", None, optional=True, doc="default the origin"),
+        "load_goal": F("vector", None, optional=True, doc="default +10 m in x"),
+    },
+    "load": {
+        "mass": F("float", 1.0, **POS),
+        "Q": F("weight", 0.01, **NONNEG),
+        "R": F("weight", 1e-5, **NONNEG),
+        "Qf": F("weight", 1e4, **NONNEG),
+    },
+    "agent": {
+        "mass": F("weight", 0.5, **POS, doc="scalar or one per agent"),
+        "Q": F("weight", 0.01, **NONNEG),
+        "R": F("weight", 1e-4, **NONNEG),
+        "Qf": F("weight", 1e3, **NONNEG),
+        "inertia": F("vector", [0.0023, 0.0023, 0.004], **POS),
+        "arm_length": F("float", 0.175, **POS),
+        "km": F("float", 0.0245, **POS),
+    },
+    "solver": {
+        "method": F("str", "admm", choices=METHODS),
+        "max_outer_iterations": F("int", 30, low=1, high=100000),
+        "constraint_tolerance": F("float", 1e-4, **POS, doc="max |c| to stop"),
+        "dual_tolerance": F("float", 1e-3, **POS, doc="ADMM dual residual to stop (relative)"),
+        "penalty_initial": F("float", 1.0, **POS),
+        "penalty_scaling": F("float", 10.0, low=1.0),
+        "penalty_max": F("float", 1e8, **POS),
+        "penalty_schedule": F("str", "geometric", choices=PENALTY_SCHEDULES),
+        "inner_max_iterations": F("int", 100, low=1, high=100000),
+        "inner_first_max_iterations": F("int", 0, low=0, high=100000,
+                                        doc="cap of the first outer iteration (0: the same)"),
+        "inner_cost_tolerance": F("float", 1e-4, **POS),
+        "initial_guess": F("str", "static", choices=GUESSES),
+        "initial_control": F("float", 0.0, doc="value of every control for 'constant'"),
+        "seed": F("int", 0, low=0, doc="seed of the 'uniform' guess"),
+        "store_iterates": F("bool", False, doc="keep every outer iterate (viewer)"),
+        "joint_penalty_initial": F("float", 1.0, **POS, doc="joint AL-iLQR: first penalty"),
+        "joint_penalty_scaling": F("float", 10.0, low=1.0, doc="joint AL-iLQR: growth"),
+        "joint_inner_max_iterations": F("int", 200, low=1, high=100000),
+        "joint_inner_cost_tolerance": F("float", 1e-6, **POS),
+        "joint_constraint_tolerance": F("float", 1e-6, **POS),
+    },
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """A validated configuration. Sections are read-only mappings: config.problem["knots"]."""
+
+    name: str
+    source: str
+    problem: MappingProxyType
+    formation: MappingProxyType
+    load: MappingProxyType
+    agent: MappingProxyType
+    solver: MappingProxyType
+
+    @property
+    def dt(self) -> float:
+        return self.problem["horizon"] / (self.problem["knots"] - 1)
+
+    def to_dict(self) -> dict:
+        return {s: dict(getattr(self, s)) for s in SCHEMA}
+
+    def replace(self, **sections) -> "Config":
+        """A new config with some sections' keys changed: replace(solver={"method": "joint"})."""
+        raw = self.to_dict()
+        for sec, values in sections.items():
+            raw[sec].update(values)
+        return from_dict(raw, self.source, self.name)
+
+
+def _fail(source, where, reason):
+    raise ConfigError(f"{source}: {where}: {reason}")
+
+
+def _is_number(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_bounds(source, where, value, f: Field):
+    if not math.isfinite(value):
+        _fail(source, where, f"must be a finite number, got {value}")
+    if f.low is not None and (value <= f.low if f.strict else value < f.low):
+        _fail(source, where, f"must be {'>' if f.strict else '>='} {f.low:g}, got {value:g}")
+    if f.high is not None and value > f.high:
+        _fail(source, where, f"must be <= {f.high:g}, got {value:g}")
+
+
+def _coerce(source, where, value, f: Field):
+    if f.kind == "bool":
+        if not isinstance(value, bool):
+            _fail(source, where, f"must be true or false, got {value!r}")
+        return value
+    if f.kind == "str":
+        if not isinstance(value, str):
+            _fail(source, where, f"must be a string, got {value!r}")
+        if f.choices and value not in f.choices:
+            _fail(source, where, f"must be one of {', '.join(f.choices)}; got {value!r}")
+        return value
+    if f.kind == "int":
+        if not (isinstance(value, int) and not isinstance(value, bool)):
+            _fail(source, where, f"must be an integer, got {value!r}")
+        if f.choices and value not in f.choices:
+            _fail(source, where, f"must be one of {', '.join(map(str, f.choices))}; got {value}")
+        _check_bounds(source, where, value, f)
+        return value
+    if f.kind == "float":
+        if not _is_number(value):
+            _fail(source, where, f"must be a number, got {value!r}")
+        _check_bounds(source, where, float(value), f)
+        return float(value)
+    # vector / weight: a list of numbers (weight: or a single number)
+    if f.kind == "weight" and _is_number(value):
+        _check_bounds(source, where, float(value), f)
+        return float(value)
+    if not isinstance(value, list) or not value or not all(_is_number(v) for v in value):
+        what = "a number or a list of numbers" if f.kind == "weight" else "a list of numbers"
+        _fail(source, where, f"must be {what}, got {value!r}")
+    for v in value:
+        _check_bounds(source, where, float(v), f)
+    return [float(v) for v in value]
+
+
+def parse_override(text: str):
+    """'section.key=value' with value in TOML syntax (bare words are strings)."""
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise ConfigError(f"--set {text}: expected section.key=value")
+    lhs, rhs = text.split("=", 1)
+    section, key = lhs.strip().split(".", 1)
+    try:
+        value = tomllib.loads(f"v = {rhs.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = rhs.strip()
+    return section, key, value
+
+
+def from_dict(raw: dict, source: str = "<dict>", name: str = "config") -> Config:
+    """Validate a nested dict (sections of keys) into a Config."""
+    out = {}
+    for section in raw:
+        if section not in SCHEMA:
+            _fail(source, f"[{section}]", f"unknown section (known: {', '.join(SCHEMA)})")
+        if not isinstance(raw[section], dict):
+            _fail(source, f"[{section}]", "must be a table of keys")
+    for section, fields in SCHEMA.items():
+        given = raw.get(section, {})
+        for key in given:
+            if key not in fields:
+                _fail(source, f"{section}.{key}", f"unknown key (known: {', '.join(fields)})")
+        values = {}
+        for key, f in fields.items():
+            if key in given:
+                values[key] = _coerce(source, f"{section}.{key}", given[key], f)
+            else:
+                values[key] = f.default
+        out[section] = values
+    _check_consistency(source, out)
+    return Config(name=name, source=source, **{s: MappingProxyType(v) for s, v in out.items()})
+
+
+def _check_consistency(source, c):
+    p, fm, ag = c["problem"], c["formation"], c["agent"]
+    d, b = p["dim"], p["num_agents"]
+    if p["agent"] == "quadrotor" and d != 3:
+        _fail(source, "problem.dim", "quadrotors fly in 3-D; set dim = 3")
+    if p["attitude_error"] and p["agent"] != "quadrotor":
+        _fail(source, "problem.attitude_error", "only quadrotor states have an attitude")
+    for key in ("load_start", "load_goal"):
+        v = fm[key]
+        if v is not None and len(v) != d:
+            _fail(source, f"formation.{key}", f"must have {d} entries (dim = {d}), got {len(v)}")
+    if len(ag["inertia"]) != 3:
+        _fail(source, "agent.inertia", f"must have 3 entries, got {len(ag['inertia'])}")
+    for key in ("cable_length",):
+        v = fm[key]
+        if isinstance(v, list) and len(v) != b:
+            _fail(source, f"formation.{key}", f"must be one number or {b} (num_agents), got {len(v)}")
+    if isinstance(ag["mass"], list) and len(ag["mass"]) != b:
+        _fail(source, "agent.mass", f"must be one number or {b} (num_agents), got {len(ag['mass'])}")
+    lengths = fm["cable_length"]
+    if lengths is not None:
+        for i, ell in enumerate(lengths if isinstance(lengths, list) else [lengths] * b):
+            reach = fm["radius"] if d == 3 else abs(fm["radius"])
+            if ell <= reach:
+                _fail(source, "formation.cable_length",
+                      f"{ell:g} m must exceed the formation radius {fm['radius']:g} m")
+            expected = math.hypot(fm["radius"], fm["height"]) if d == 3 else None
+            if expected is not None and abs(ell - expected) > 1e-6 * max(1.0, expected):
+                _fail(source, "formation.cable_length",
+                      f"{ell:g} m disagrees with radius {fm['radius']:g} and height "
+                      f"{fm['height']:g} (sqrt(r² + h²) = {expected:.6g} m)")
+    s = c["solver"]
+    if s["inner_first_max_iterations"] > 0 and s["inner_first_max_iterations"] < 1:
+        _fail(source, "solver.inner_first_max_iterations", "must be 0 or >= 1")
+
+
+def _read_toml(path: pathlib.Path, source: str) -> dict:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{source}: file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{source}: cannot read: {e}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{source}: TOML syntax error: {e}") from None
+
+
+def builtin_path(name: str = DEFAULT_CONFIG):
+    """Path of a config shipped inside the package (jaxadmm/data/NAME.toml)."""
+    return resources.files("jaxadmm") / "data" / f"{name}.toml"
+
+
+def load_config(path=None, overrides=None) -> Config:
+    """Read and validate a config. path None: the built-in default (3 quadrotors, R19 C).
+
+    overrides: iterable of 'section.key=value' strings, or a dict {(section, key): value}.
+    """
+    if path is None:
+        p = pathlib.Path(str(builtin_path()))
+        source, name = f"<built-in {DEFAULT_CONFIG}>", DEFAULT_CONFIG
+    else:
+        p = pathlib.Path(path)
+        source, name = str(path), p.stem
+    raw = _read_toml(p, source)
+    items = overrides.items() if isinstance(overrides, dict) else \
+        [((s, k), v) for s, k, v in map(parse_override, overrides or [])]
+    for (section, key), value in items:
+        if not isinstance(raw.setdefault(section, {}), dict):
+            _fail(source, f"[{section}]", "must be a table of keys")
+        raw[section][key] = value
+    return from_dict(raw, source, name)

@@ -1,0 +1,120 @@
+"""The centralized baseline: the whole team as one trajectory problem, solved by AL-iLQR.
+
+Joint state z = [x_L; x_1; …; x_b] (nxL + b·nx), control v = [u_L; u_1; …; u_b]
+(nuL + b·nu). Dynamics are the bodies' own (cable directions from knot k in the tension model),
+the cost is the sum of the bodies' costs, and the coupling constraints of `team.py` (plus the
+optional terminal goals) are handled by the augmented Lagrangian of `auglag.py`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from jaxadmm import auglag, integrators
+from jaxadmm import team as tm
+
+
+@dataclasses.dataclass(frozen=True)
+class JointProblem:
+    """The stacked team problem (static); its data is a `team.TeamData`."""
+
+    team: tm.Team
+
+    # --- packing ------------------------------------------------------------------------
+    def split_state(self, z):
+        t = self.team
+        nxL = t.load.nx
+        return z[:nxL], z[nxL:].reshape(t.num_agents, t.agent.nx)
+
+    def split_control(self, v):
+        t = self.team
+        nuL = t.load.nu
+        return v[:nuL], v[nuL:].reshape(t.num_agents, t.agent.nu)
+
+    @staticmethod
+    def pack(xl, xa):
+        """[x_L; x_1; …; x_b] from x_L: (nxL,) and x_A: (b, nx) (also for controls)."""
+        return jnp.concatenate([xl, xa.reshape(-1)])
+
+    def pack_trajectory(self, XL, XA):
+        """(N, nxL), (b, N, nx) -> (N, nxL + b·nx)."""
+        return jnp.concatenate([XL, jnp.transpose(XA, (1, 0, 2)).reshape(XL.shape[0], -1)], 1)
+
+    def unpack_trajectory(self, Z, width_load):
+        """(N, nxL + b·n) -> (N, nxL), (b, N, n)."""
+        b = self.team.num_agents
+        ZA = Z[:, width_load:].reshape(Z.shape[0], b, -1)
+        return Z[:, :width_load], jnp.transpose(ZA, (1, 0, 2))
+
+    # --- problem protocol --------------------------------------------------------------
+    def dynamics(self, data: tm.TeamData, k, z, v):
+        t = self.team
+        xl, xa = self.split_state(z)
+        ul, ua = self.split_control(v)
+        xl_n = integrators.discrete_step(t.load, t.integrator, data.load.params, xl, ul,
+                                         tm.load_exogenous(t, xa), data.load.dt)
+        wa = tm.agent_exogenous(t, xl)
+        xa_n = jax.vmap(lambda p, x, u, dt: integrators.discrete_step(
+            t.agent, t.integrator, p, x, u, wa, dt))(data.agents.params, xa, ua, data.agents.dt)
+        return self.pack(xl_n, xa_n)
+
+    def stage_residual(self, data: tm.TeamData, k, z, v):
+        t = self.team
+        xl, xa = self.split_state(z)
+        ul, ua = self.split_control(v)
+        rl = t.load_problem.stage_residual(data.load, k, xl, ul)
+        ra = jax.vmap(lambda d, x, u: t.agent_problem.stage_residual(d, k, x, u))(
+            data.agents, xa, ua)
+        return jnp.concatenate([rl, ra.reshape(-1)])
+
+    def terminal_residual(self, data: tm.TeamData, z):
+        t = self.team
+        xl, xa = self.split_state(z)
+        rl = t.load_problem.terminal_residual(data.load, xl)
+        ra = jax.vmap(lambda d, x: t.agent_problem.terminal_residual(d, x))(data.agents, xa)
+        return jnp.concatenate([rl, ra.reshape(-1)])
+
+    def stage_eq(self, data: tm.TeamData, k, z, v):
+        t = self.team
+        xl, xa = self.split_state(z)
+        ul, ua = self.split_control(v)
+        c = jax.vmap(lambda i, ell, x, u: tm.stage_coupling(t, ell, i, x, u, xl, ul))(
+            jnp.arange(t.num_agents), data.cable_length, xa, ua)
+        return c.reshape(-1)
+
+    def stage_ineq(self, data, k, z, v):
+        return jnp.zeros((0,), z.dtype)
+
+    def terminal_eq(self, data: tm.TeamData, z):
+        t = self.team
+        xl, xa = self.split_state(z)
+        c = jax.vmap(lambda ell, x: tm.terminal_coupling(t, ell, x, xl))(data.cable_length, xa)
+        parts = [c.reshape(-1)]
+        if t.terminal_goal:
+            parts += [xl - data.load.cost.x_ref[-1],
+                      (xa - data.agents.cost.x_ref[:, -1]).reshape(-1)]
+        return jnp.concatenate(parts)
+
+    def terminal_ineq(self, data, z):
+        return jnp.zeros((0,), z.dtype)
+
+
+@functools.partial(jax.jit, static_argnames=("team", "max_outer_iterations",
+                                             "inner_max_iterations"))
+def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: auglag.Settings = auglag.Settings(),
+          max_outer_iterations: int = 30, inner_max_iterations: int = 100):
+    """Joint AL-iLQR from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu).
+
+    -> (auglag.Solution on the stacked system, XL, UL, XA, UA unpacked).
+    """
+    prob = JointProblem(team)
+    z0 = prob.pack(data.x0_load, data.x0_agents)
+    V0 = prob.pack_trajectory(UL0, UA0)
+    sol = auglag.solve(prob, data, z0, V0, settings, max_outer_iterations, inner_max_iterations)
+    XL, XA = prob.unpack_trajectory(sol.X, team.load.nx)
+    UL, UA = prob.unpack_trajectory(sol.U, team.load.nu)
+    return sol, XL, UL, XA, UA

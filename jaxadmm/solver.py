@@ -1,0 +1,200 @@
+"""The user-facing solve: config -> team problem -> ADMM or joint solve -> `Solution`.
+
+`solve(config, method)` builds the team, compiles the solver ahead of time (timed apart from
+the solve; JAX's persistent compilation cache makes a repeat of the same shapes skip it), runs
+it once and returns NumPy arrays, histories, the status and the timings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import jax
+import numpy as np
+
+from jaxadmm import admm, auglag, ilqr, joint
+from jaxadmm import team as tm
+from jaxadmm.config import Config, METHODS, ConfigError
+from jaxadmm.status import Status
+
+
+@dataclasses.dataclass
+class Solution:
+    """The outcome of one solve (NumPy arrays; shapes as in the result-file format).
+
+    t: (N,), load_states: (N, 2d), load_controls: (N-1, nuL), agent_states: (b, N, nx),
+    agent_controls: (b, N-1, nu); histories: dict of (K,) arrays per outer iteration
+    (max_violation, cost, penalty, primal_residual, dual_residual, cable_length_error);
+    iterates: optional (iterate_load_states (K, N, 2d), iterate_agent_states (K, b, N, nx)).
+    """
+
+    method: str
+    status: str
+    status_code: int
+    converged: bool
+    outer_iterations: int
+    cost: float
+    max_violation: float
+    max_cable_length_error_m: float
+    solve_time_s: float
+    compile_time_s: float
+    t: np.ndarray
+    load_states: np.ndarray
+    load_controls: np.ndarray
+    agent_states: np.ndarray
+    agent_controls: np.ndarray
+    history: dict
+    config: Config
+    iterates: Any = None
+
+    def summary(self) -> dict:
+        """The summary.json fields."""
+        return {
+            "status": self.status,
+            "converged": self.converged,
+            "method": self.method,
+            "outer_iterations": self.outer_iterations,
+            "solve_time_s": self.solve_time_s,
+            "compile_time_s": self.compile_time_s,
+            "cost": self.cost,
+            "max_violation": self.max_violation,
+            "max_cable_length_error_m": self.max_cable_length_error_m,
+            "load_start": self.load_states[0, : self.load_states.shape[1] // 2].tolist(),
+            "load_goal": self.config_goal(),
+            "model": model_summary(self.config),
+            "config": self.config.name,
+        }
+
+    def config_goal(self):
+        team_goal = self.config.formation["load_goal"]
+        if team_goal is None:
+            d = self.load_states.shape[1] // 2
+            return (self.load_states[0, :d] + np.eye(d)[0] * 10.0).tolist()
+        return list(team_goal)
+
+
+def model_summary(config: Config) -> dict:
+    """The `model` block of summary.json."""
+    p, fm, ag = config.problem, config.formation, config.agent
+    b = p["num_agents"]
+    if fm["cable_length"] is None:
+        offsets = tm.formation_offsets(p["dim"], b, fm["radius"], fm["height"],
+                                       fm["azimuth_offset"])
+        lengths = np.linalg.norm(offsets, axis=1).tolist()
+    else:
+        lengths = np.broadcast_to(np.array(fm["cable_length"], float), (b,)).tolist()
+    compat = p["report_compat"]
+    mask = [1.0] * b
+    if compat and p["agent"] == "double_integrator" and p["dim"] == 3 and b >= 3:
+        mask[2] = 0.0
+    return {
+        "dim": p["dim"], "agent": p["agent"], "num_agents": b, "cable_model": p["cable_model"],
+        "integrator": p["integrator"], "dt": config.dt, "N": p["knots"],
+        "agent_mass": ag["mass"], "load_mass": config.load["mass"], "cable_length": lengths,
+        "inertia": list(ag["inertia"]), "arm_length": ag["arm_length"], "km": ag["km"],
+        "report_compat": compat,
+        "load_gravity": not (compat and p["agent"] == "quadrotor"),
+        "load_cable_mask": mask,
+        "quat_mode": "rotation",
+    }
+
+
+def admm_settings(config: Config) -> admm.Settings:
+    s = config.solver
+    return admm.Settings(
+        constraint_tolerance=s["constraint_tolerance"], dual_tolerance=s["dual_tolerance"],
+        penalty_initial=s["penalty_initial"], penalty_scaling=s["penalty_scaling"],
+        penalty_max=s["penalty_max"], inner=ilqr.Settings(cost_tolerance=s["inner_cost_tolerance"]),
+        inner_iterations=s["inner_max_iterations"],
+        inner_first_iterations=s["inner_first_max_iterations"] or s["inner_max_iterations"],
+    )
+
+
+def joint_settings(config: Config) -> auglag.Settings:
+    s = config.solver
+    return auglag.Settings(
+        constraint_tolerance=s["joint_constraint_tolerance"],
+        penalty_initial=s["joint_penalty_initial"], penalty_scaling=s["joint_penalty_scaling"],
+        penalty_max=s["penalty_max"],
+        inner=ilqr.Settings(cost_tolerance=s["joint_inner_cost_tolerance"]),
+    )
+
+
+def admm_static(config: Config, method: str, progress: bool = False) -> dict:
+    s = config.solver
+    return dict(order="load_first" if method == "admm" else "agents_first",
+                schedule=s["penalty_schedule"], max_outer_iterations=s["max_outer_iterations"],
+                inner_max_iterations=max(s["inner_max_iterations"],
+                                         s["inner_first_max_iterations"]),
+                store_iterates=s["store_iterates"], progress=progress)
+
+
+def _timed_compile(fn, *args, **static):
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args, **static).compile()
+    return compiled, time.perf_counter() - t0
+
+
+def _timed_run(compiled, *args):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    return out, time.perf_counter() - t0
+
+
+def solve(config: Config, method: str | None = None, progress: bool = False) -> Solution:
+    """Solve the team problem of `config` with `method` (default config.solver.method).
+
+    progress: call the hook registered with `admm.set_progress_hook` after every ADMM outer
+    iteration (compiled in only when asked, so a plain solve is not slowed).
+    """
+    method = method or config.solver["method"]
+    if method not in METHODS:
+        raise ConfigError(f"{config.source}: solver.method: must be one of "
+                          f"{', '.join(METHODS)}; got {method!r}")
+    team, data, guess = tm.from_config(config)
+    N, b = config.problem["knots"], team.num_agents
+    if method == "joint":
+        s = config.solver
+        static = dict(max_outer_iterations=s["max_outer_iterations"],
+                      inner_max_iterations=s["joint_inner_max_iterations"])
+        settings = joint_settings(config)
+        compiled, t_compile = _timed_compile(joint.solve, team, data, guess.UL, guess.UA,
+                                             settings, **static)
+        (sol, XL, UL, XA, UA), t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
+        K = int(sol.outer_iterations)
+        hist = {"max_violation": sol.violation_history, "cost": sol.cost_history}
+        violation = float(sol.max_violation)
+        iterates = None
+        status = int(sol.status)
+        outer = K
+    else:
+        settings = admm_settings(config)
+        static = admm_static(config, method, progress)
+        compiled, t_compile = _timed_compile(admm.solve, team, data, guess.UL, guess.UA, settings,
+                                             **static)
+        sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
+        XL, UL, XA, UA = sol.XL, sol.UL, sol.XA, sol.UA
+        K = int(sol.outer_iterations)
+        hist = sol.history._asdict()
+        violation = float(sol.max_violation)
+        iterates = None
+        if sol.iterates is not None:
+            iterates = (np.asarray(sol.iterates[0][:K]), np.asarray(sol.iterates[1][:K]))
+        status = int(sol.status)
+        outer = K
+    cost = float(tm.team_cost(team, data, XL, UL, XA, UA))
+    length_err = float(np.max(tm.cable_length_error(team, data, XL, XA)))
+    # the exported arrays: the load's controls are the forces ON the load, the agents' cable
+    # inputs the forces ON the agents (or tensions); nothing is post-processed
+    history = {k: np.asarray(v)[:K] for k, v in hist.items()}
+    return Solution(
+        method=method, status=Status(status).label, status_code=status,
+        converged=status == Status.CONVERGED, outer_iterations=outer, cost=cost,
+        max_violation=violation, max_cable_length_error_m=length_err,
+        solve_time_s=t_solve, compile_time_s=t_compile,
+        t=np.arange(N) * config.dt, load_states=np.asarray(XL), load_controls=np.asarray(UL),
+        agent_states=np.asarray(XA), agent_controls=np.asarray(UA), history=history,
+        config=config, iterates=iterates,
+    )
