@@ -23,6 +23,7 @@ METHODS = ("admm", "admm-parallel", "joint")
 GUESSES = ("static", "hover", "constant", "uniform")
 PENALTY_SCHEDULES = ("geometric", "adaptive")
 DEFAULT_CONFIG = "r19_3quad"
+QUADROTOR_BODY_RADIUS = 0.275  # m: arm length plus a propeller radius, for formation spacing
 
 
 class ConfigError(ValueError):
@@ -33,7 +34,7 @@ class ConfigError(ValueError):
 class Field:
     """kind: 'int' | 'float' | 'bool' | 'str' | 'vector' | 'weight' (scalar or list);
     choices: allowed strings; low/high: bounds; strict: exclusive low bound; optional: may be
-    absent (None)."""
+    absent (None); required: must be given (the default is only documentation)."""
 
     kind: str
     default: Any = None
@@ -42,6 +43,7 @@ class Field:
     high: float | None = None
     strict: bool = False
     optional: bool = False
+    required: bool = False
     doc: str = ""
 
 
@@ -51,9 +53,10 @@ NONNEG = dict(low=0.0)
 
 SCHEMA: dict[str, dict[str, Field]] = {
     "problem": {
-        "agent": F("str", "quadrotor", choices=AGENTS, doc="agent model"),
-        "dim": F("int", 3, choices=(2, 3), doc="spatial dimension (quadrotors need 3)"),
-        "num_agents": F("int", 3, low=1, high=64, doc="b"),
+        "agent": F("str", "quadrotor", choices=AGENTS, required=True, doc="agent model"),
+        "dim": F("int", 3, choices=(2, 3), required=True,
+                 doc="spatial dimension (quadrotors need 3)"),
+        "num_agents": F("int", 3, low=1, high=64, required=True, doc="b"),
         "cable_model": F("str", "force", choices=CABLE_MODELS),
         "integrator": F("str", "rk3", choices=INTEGRATORS),
         "horizon": F("float", 5.0, **POS, doc="tf in seconds"),
@@ -71,6 +74,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
                           doc="scalar or one per agent; default sqrt(radius² + height²)"),
         "load_start": F("vector", None, optional=True, doc="default the origin"),
         "load_goal": F("vector", None, optional=True, doc="default +10 m in x"),
+        "min_separation": F("float", None, optional=True, **NONNEG,
+                            doc="least distance between agents in the formation; default "
+                                "2 × 0.275 m (quadrotor body radius) for quadrotors, 0 for "
+                                "point masses"),
     },
     "load": {
         "mass": F("float", 1.0, **POS),

@@ -1,0 +1,135 @@
+"""iLQR: exact on linear-quadratic problems (against an independent least-squares solve),
+quadrotor flights, vmapped agents equal to separate solves, no recompilation on new values."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxadmm import costs, ilqr
+from jaxadmm.body_problem import BodyProblem, body_data
+from jaxadmm.models import Quadrotor, quadrotor_params
+from jaxadmm.status import Status
+
+
+@dataclasses.dataclass(frozen=True)
+class LinearProblem:
+    """x⁺ = A x + B u + c; cost ½Σ‖Sq(x − x̄_k)‖² + ‖Sr u‖² + ½‖Sf(x_N − x̄_N)‖²."""
+
+    def dynamics(self, d, k, x, u):
+        return d["A"] @ x + d["B"] @ u + d["c"]
+
+    def stage_residual(self, d, k, x, u):
+        return jnp.concatenate([d["Sq"] @ (x - d["xr"][k]), d["Sr"] @ u])
+
+    def terminal_residual(self, d, x):
+        return d["Sf"] @ (x - d["xr"][-1])
+
+
+def lq_data(rng, nx=4, nu=2, N=12):
+    A = np.eye(nx) + 0.1 * rng.normal(size=(nx, nx))
+    return dict(A=A, B=rng.normal(size=(nx, nu)), c=0.1 * rng.normal(size=nx),
+                Sq=np.diag(rng.uniform(0.5, 1.5, nx)), Sr=np.diag(rng.uniform(0.2, 1.0, nu)),
+                Sf=3.0 * np.eye(nx), xr=rng.normal(size=(N, nx))), N
+
+
+def least_squares_reference(d, x0, N):
+    """Eliminate the states with NumPy and solve the linear least-squares problem in U."""
+    A, B, c = d["A"], d["B"], d["c"]
+    nx, nu = B.shape
+    n = (N - 1) * nu
+    # x_k = F_k x0 + G_k U + h_k
+    F, G, h = [np.eye(nx)], [np.zeros((nx, n))], [np.zeros(nx)]
+    for k in range(N - 1):
+        Gk = A @ G[-1]
+        Gk[:, k * nu:(k + 1) * nu] += B
+        F.append(A @ F[-1]), G.append(Gk), h.append(A @ h[-1] + c)
+    rows, rhs = [], []
+    for k in range(N - 1):
+        rows.append(d["Sq"] @ G[k])
+        rhs.append(-d["Sq"] @ (F[k] @ x0 + h[k] - d["xr"][k]))
+        E = np.zeros((nu, n))
+        E[:, k * nu:(k + 1) * nu] = d["Sr"]
+        rows.append(E), rhs.append(np.zeros(nu))
+    rows.append(d["Sf"] @ G[-1])
+    rhs.append(-d["Sf"] @ (F[-1] @ x0 + h[-1] - d["xr"][-1]))
+    U = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+    X = np.stack([F[k] @ x0 + G[k] @ U + h[k] for k in range(N)])
+    return X, U.reshape(N - 1, nu)
+
+
+def test_lq_problem_is_solved_exactly_in_one_iteration():
+    d, N = lq_data(np.random.default_rng(0))
+    x0 = np.array([1.0, -1.0, 0.5, 0.0])
+    X_ref, U_ref = least_squares_reference(d, x0, N)
+    data = jax.tree.map(jnp.asarray, d)
+    U0 = jnp.zeros((N - 1, 2))
+    one = ilqr.solve(LinearProblem(), data, jnp.asarray(x0), U0, max_iterations=1)
+    np.testing.assert_allclose(one.U, U_ref, atol=1e-10)
+    np.testing.assert_allclose(one.X, X_ref, atol=1e-10)
+    full = ilqr.solve(LinearProblem(), data, jnp.asarray(x0), U0, max_iterations=10)
+    assert int(full.status) == Status.CONVERGED
+    assert int(full.iterations) == 2            # one Newton step, then a check that stops
+    np.testing.assert_allclose(full.U, U_ref, atol=1e-10)
+
+
+def quad_problem(N, mass=0.5, inertia=(0.0023, 0.0023, 0.004), goal_x=10.0, Qf=1e3):
+    prob = BodyProblem(Quadrotor(), "rk3")
+    x0 = jnp.zeros(13).at[3].set(1.0).at[2].set(1.0)
+    xg = x0.at[0].set(goal_x)
+    cost = costs.quadratic_cost(1e-2, 1e-4, Qf, jnp.tile(xg, (N, 1)), jnp.zeros((N - 1, 7)))
+    data = body_data(prob, quadrotor_params(mass, inertia), cost, 5.0 / (N - 1), N)
+    U0 = jnp.tile(jnp.array([mass * 9.81 / 4] * 4 + [0.0, 0.0, 0.0]), (N - 1, 1))
+    return prob, data, x0, U0, xg
+
+
+@pytest.mark.parametrize("N", [15, 51])
+def test_quadrotor_flies_10m_to_hover(N):
+    prob, data, x0, U0, xg = quad_problem(N)
+    sol = ilqr.solve(prob, data, x0, U0, ilqr.Settings(cost_tolerance=1e-8), max_iterations=200)
+    assert int(sol.status) == Status.CONVERGED
+    assert float(jnp.max(jnp.abs(sol.X[-1, :3] - xg[:3]))) < 1e-2
+    assert float(jnp.max(jnp.abs(sol.X[-1, 7:]))) < 1e-2          # at rest
+    np.testing.assert_allclose(jnp.linalg.norm(sol.X[:, 3:7], axis=1), 1.0, atol=1e-12)
+    # the gradient of the cost through the rollout vanishes at the solution
+    J = lambda U: ilqr.objective(prob, data, ilqr.rollout(prob, data, x0, U), U)
+    g = jax.grad(J)(sol.U)
+    assert float(jnp.max(jnp.abs(g))) < 1e-3 * float(jnp.max(jnp.abs(jax.grad(J)(U0))))
+
+
+def test_vmapped_agents_equal_separate_solves():
+    masses, goals = [0.4, 0.5, 0.65, 0.8], [8.0, 10.0, 6.0, 12.0]
+    inertias = [(0.002, 0.0023, 0.004), (0.0023, 0.0023, 0.004), (0.003, 0.0025, 0.005),
+                (0.0023, 0.002, 0.0035)]
+    problems = [quad_problem(15, m, J, g) for m, J, g in zip(masses, inertias, goals)]
+    prob = problems[0][0]
+    stack = lambda i: jax.tree.map(lambda *a: jnp.stack(a), *[p[i] for p in problems])
+    settings = ilqr.Settings(cost_tolerance=1e-8)
+    batched = jax.vmap(lambda d, x0, U0: ilqr.solve(prob, d, x0, U0, settings, 100))(
+        stack(1), stack(2), stack(3))
+    for i, (_, d, x0, U0, _) in enumerate(problems):
+        single = ilqr.solve(prob, d, x0, U0, settings, 100)
+        np.testing.assert_allclose(batched.X[i], single.X, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(batched.U[i], single.U, rtol=0, atol=1e-10)
+        assert int(batched.iterations[i]) == int(single.iterations)
+        assert int(batched.status[i]) == int(single.status) == Status.CONVERGED
+    assert len(set(np.asarray(batched.iterations).tolist())) > 1  # lanes stopped at different times
+
+
+def test_new_values_do_not_recompile():
+    prob, data, x0, U0, _ = quad_problem(15)
+    ilqr.solve(prob, data, x0, U0, ilqr.Settings(cost_tolerance=1e-8), max_iterations=200)
+    before = ilqr.solve._cache_size()
+    for mass, goal, Qf in [(0.6, 7.0, 500.0), (0.45, 12.0, 2e3)]:
+        _, d2, x2, U2, _ = quad_problem(15, mass, (0.003, 0.003, 0.005), goal, Qf)
+        ilqr.solve(prob, d2, x2, U2, ilqr.Settings(cost_tolerance=1e-5), max_iterations=200)
+    assert ilqr.solve._cache_size() == before
+
+
+def test_nonfinite_start_is_reported():
+    prob, data, x0, U0, _ = quad_problem(15)
+    sol = ilqr.solve(prob, data, x0, U0.at[3, 0].set(jnp.nan), ilqr.Settings(cost_tolerance=1e-8),
+                     max_iterations=200)
+    assert int(sol.status) == Status.NONFINITE
