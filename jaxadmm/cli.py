@@ -1,7 +1,9 @@
 """Command line: `jaxadmm solve [CONFIG] ...` and `jaxadmm view RUN_DIR ...`.
 
 Exit codes: 0 converged (or viewer closed), 1 solved but not converged (the result is still
-saved, marked with its status), 2 bad input (one line on stderr, nothing written).
+saved, marked with its status), 2 bad input (one line on stderr, no traceback, nothing
+written: the config, the overrides and the output directory are all checked before anything is
+compiled) or results that could not be written.
 """
 
 from __future__ import annotations
@@ -12,13 +14,13 @@ import sys
 
 
 def _error(msg: str) -> int:
-    print(f"jaxadmm: error: {msg}", file=sys.stderr)
+    print(f"jaxadmm: error: {' '.join(str(msg).split())}", file=sys.stderr)
     return 2
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit code 2, no usage dump
-        print(f"jaxadmm: error: {message}", file=sys.stderr)
+        _error(message)
         raise SystemExit(2)
 
 
@@ -86,7 +88,12 @@ def cmd_solve(args) -> int:
         admm.set_progress_hook(None)
     if not args.quiet:
         print_history(sol)
-    io.save(sol, out, force=args.force)
+    try:
+        io.save(sol, out, force=args.force)
+    except (OSError, io.OutputExistsError) as e:  # e.g. the disk filled up, or a race
+        if live is not None:
+            live.close()
+        return _error(f"{out}: cannot write results: {e}")
     print(f"  status {sol.status}; outer iterations {sol.outer_iterations}; cost {sol.cost:.6f};"
           f" max|c| {sol.max_violation:.2e}; cable length error {sol.max_cable_length_error_m:.2e}"
           f" m\n  compile {sol.compile_time_s:.2f} s, solve {sol.solve_time_s * 1e3:.1f} ms"
@@ -113,7 +120,11 @@ def cmd_view(args) -> int:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run the command line; returns the exit code (argparse errors too, as 2)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help (0) or a usage error (2, one line already printed)
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
     try:
         if args.command == "solve":
             return cmd_solve(args)

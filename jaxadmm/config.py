@@ -7,9 +7,11 @@ Every problem is reported as one `ConfigError` (a ValueError) line: "FILE: secti
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import pathlib
+import re
 import tomllib
 from importlib import resources
 from types import MappingProxyType
@@ -137,7 +139,8 @@ class Config:
         return self.problem["horizon"] / (self.problem["knots"] - 1)
 
     def to_dict(self) -> dict:
-        return {s: dict(getattr(self, s)) for s in SCHEMA}
+        """Plain nested dict (copies); `from_dict(config.to_dict())` gives the same config."""
+        return {s: copy.deepcopy(dict(getattr(self, s))) for s in SCHEMA}
 
     def replace(self, **sections) -> "Config":
         """A new config with some sections' keys changed: replace(solver={"method": "joint"})."""
@@ -147,73 +150,118 @@ class Config:
         return from_dict(raw, self.source, self.name)
 
 
+def _one_line(text) -> str:
+    return " ".join(str(text).split())
+
+
 def _fail(source, where, reason):
-    raise ConfigError(f"{source}: {where}: {reason}")
+    raise ConfigError(_one_line(f"{source}: {where}: {reason}"))
 
 
 def _is_number(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _show(value, limit=60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _to_float(source, where, value) -> float:
+    try:
+        return float(value)
+    except OverflowError:
+        _fail(source, where, "must be a finite number, got an integer too large for a float")
+
+
+def _num(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else _show(v)
+
+
 def _check_bounds(source, where, value, f: Field):
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         _fail(source, where, f"must be a finite number, got {value}")
     if f.low is not None and (value <= f.low if f.strict else value < f.low):
-        _fail(source, where, f"must be {'>' if f.strict else '>='} {f.low:g}, got {value:g}")
+        _fail(source, where, f"must be {'>' if f.strict else '>='} {f.low:g}, got {_num(value)}")
     if f.high is not None and value > f.high:
-        _fail(source, where, f"must be <= {f.high:g}, got {value:g}")
+        _fail(source, where, f"must be <= {f.high:g}, got {_num(value)}")
 
 
 def _coerce(source, where, value, f: Field):
     if f.kind == "bool":
         if not isinstance(value, bool):
-            _fail(source, where, f"must be true or false, got {value!r}")
+            _fail(source, where, f"must be true or false, got {_show(value)}")
         return value
     if f.kind == "str":
         if not isinstance(value, str):
-            _fail(source, where, f"must be a string, got {value!r}")
+            _fail(source, where, f"must be a string, got {_show(value)}")
         if f.choices and value not in f.choices:
-            _fail(source, where, f"must be one of {', '.join(f.choices)}; got {value!r}")
+            _fail(source, where, f"must be one of {', '.join(f.choices)}; got {_show(value)}")
         return value
     if f.kind == "int":
         if not (isinstance(value, int) and not isinstance(value, bool)):
-            _fail(source, where, f"must be an integer, got {value!r}")
+            _fail(source, where, f"must be an integer, got {_show(value)}")
         if f.choices and value not in f.choices:
-            _fail(source, where, f"must be one of {', '.join(map(str, f.choices))}; got {value}")
+            _fail(source, where, f"must be one of {', '.join(map(str, f.choices))}; got "
+                                 f"{_show(value)}")
         _check_bounds(source, where, value, f)
         return value
     if f.kind == "float":
         if not _is_number(value):
-            _fail(source, where, f"must be a number, got {value!r}")
-        _check_bounds(source, where, float(value), f)
-        return float(value)
+            _fail(source, where, f"must be a number, got {_show(value)}")
+        v = _to_float(source, where, value)
+        _check_bounds(source, where, v, f)
+        return v
     # vector / weight: a list of numbers (weight: or a single number)
     if f.kind == "weight" and _is_number(value):
-        _check_bounds(source, where, float(value), f)
-        return float(value)
+        v = _to_float(source, where, value)
+        _check_bounds(source, where, v, f)
+        return v
     if not isinstance(value, list) or not value or not all(_is_number(v) for v in value):
         what = "a number or a list of numbers" if f.kind == "weight" else "a list of numbers"
-        _fail(source, where, f"must be {what}, got {value!r}")
-    for v in value:
-        _check_bounds(source, where, float(v), f)
-    return [float(v) for v in value]
+        _fail(source, where, f"must be {what}, got {_show(value)}")
+    out = [_to_float(source, where, v) for v in value]
+    for v in out:
+        _check_bounds(source, where, v, f)
+    return out
 
 
-def parse_override(text: str):
-    """'section.key=value' with value in TOML syntax (bare words are strings)."""
-    if "=" not in text or "." not in text.split("=", 1)[0]:
-        raise ConfigError(f"--set {text}: expected section.key=value")
+_BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*")
+
+
+def parse_override(text: str, source: str = "--set"):
+    """'section.key=value' with value in TOML syntax (a bare word is a string).
+
+    A malformed override raises ConfigError "SOURCE: --set TEXT: reason".
+    """
+    where = f"--set {text}"
+    if not isinstance(text, str) or "=" not in text or "." not in text.split("=", 1)[0]:
+        _fail(source, where, "expected section.key=value")
     lhs, rhs = text.split("=", 1)
-    section, key = lhs.strip().split(".", 1)
+    section, key = (part.strip() for part in lhs.split(".", 1))
+    if not section or not key:
+        _fail(source, where, "expected section.key=value")
+    rhs = rhs.strip()
+    if not rhs:
+        _fail(source, where, "missing value after '='")
     try:
-        value = tomllib.loads(f"v = {rhs.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = rhs.strip()
+        value = tomllib.loads(f"v = {rhs}")["v"]
+    except tomllib.TOMLDecodeError as e:
+        if not _BARE_WORD.fullmatch(rhs):
+            _fail(source, where, f"value is not valid TOML ({e}); quote strings, write lists "
+                                 "as [1, 2, 3]")
+        value = rhs
     return section, key, value
 
 
 def from_dict(raw: dict, source: str = "<dict>", name: str = "config") -> Config:
-    """Validate a nested dict (sections of keys) into a Config."""
+    """Validate a nested dict (sections of keys) into a Config.
+
+    Raises ConfigError (a ValueError) with one line "SOURCE: section.key: reason" for the first
+    problem found. A key whose value is None counts as absent (for `Config.to_dict` round trips).
+    """
+    if not isinstance(raw, dict):
+        _fail(source, "<top level>", f"must be a table of sections, got {_show(raw)}")
     out = {}
     for section in raw:
         if section not in SCHEMA:
@@ -221,7 +269,7 @@ def from_dict(raw: dict, source: str = "<dict>", name: str = "config") -> Config
         if not isinstance(raw[section], dict):
             _fail(source, f"[{section}]", "must be a table of keys")
     for section, fields in SCHEMA.items():
-        given = raw.get(section, {})
+        given = {k: v for k, v in raw.get(section, {}).items() if v is not None}
         for key in given:
             if key not in fields:
                 _fail(source, f"{section}.{key}", f"unknown key (known: {', '.join(fields)})")
@@ -229,44 +277,108 @@ def from_dict(raw: dict, source: str = "<dict>", name: str = "config") -> Config
         for key, f in fields.items():
             if key in given:
                 values[key] = _coerce(source, f"{section}.{key}", given[key], f)
+            elif f.required:
+                _fail(source, f"{section}.{key}", "required field missing")
             else:
-                values[key] = f.default
+                values[key] = copy.deepcopy(f.default)
         out[section] = values
     _check_consistency(source, out)
     return Config(name=name, source=source, **{s: MappingProxyType(v) for s, v in out.items()})
 
 
+def body_sizes(problem: dict) -> dict:
+    """State and control widths of the load and the agents of a problem section:
+    {"load": (nx, nu), "agent": (nx, nu)}; the cost weights' diagonals must match them."""
+    d, b, model = problem["dim"], problem["num_agents"], problem["cable_model"]
+    per_cable = d if model == "force" else 1
+    if problem["agent"] == "quadrotor":
+        agent = (13, 4 + per_cable)
+    else:
+        agent = (2 * d, d + per_cable)
+    return {"load": (2 * d, b * per_cable), "agent": agent}
+
+
+def _formation_offsets(d, b, radius, height, azimuth_offset):
+    """Agent positions relative to the load (as `team.formation_offsets`, without NumPy)."""
+    out = []
+    for i in range(b):
+        az = 2 * math.pi * i / b + azimuth_offset
+        if d == 3:
+            out.append((radius * math.cos(az), radius * math.sin(az), height))
+        else:
+            out.append((radius * math.cos(az), height))
+    return out
+
+
 def _check_consistency(source, c):
-    p, fm, ag = c["problem"], c["formation"], c["agent"]
+    p, fm, ag, lo = c["problem"], c["formation"], c["agent"], c["load"]
     d, b = p["dim"], p["num_agents"]
     if p["agent"] == "quadrotor" and d != 3:
         _fail(source, "problem.dim", "quadrotors fly in 3-D; set dim = 3")
     if p["attitude_error"] and p["agent"] != "quadrotor":
         _fail(source, "problem.attitude_error", "only quadrotor states have an attitude")
+    dt = p["horizon"] / (p["knots"] - 1)
+    if not (math.isfinite(dt) and dt > 0.0):
+        _fail(source, "problem.horizon", f"gives a time step horizon/(knots-1) = {dt:g} s; it "
+                                         "must be a positive finite number")
     for key in ("load_start", "load_goal"):
         v = fm[key]
         if v is not None and len(v) != d:
             _fail(source, f"formation.{key}", f"must have {d} entries (dim = {d}), got {len(v)}")
     if len(ag["inertia"]) != 3:
         _fail(source, "agent.inertia", f"must have 3 entries, got {len(ag['inertia'])}")
-    for key in ("cable_length",):
-        v = fm[key]
-        if isinstance(v, list) and len(v) != b:
-            _fail(source, f"formation.{key}", f"must be one number or {b} (num_agents), got {len(v)}")
+    v = fm["cable_length"]
+    if isinstance(v, list) and len(v) != b:
+        _fail(source, "formation.cable_length",
+              f"must be one number or {b} (num_agents), got {len(v)}")
     if isinstance(ag["mass"], list) and len(ag["mass"]) != b:
         _fail(source, "agent.mass", f"must be one number or {b} (num_agents), got {len(ag['mass'])}")
+
+    # cost weights: a scalar, or a diagonal with one entry per state (error) / control
+    sizes = body_sizes(p)
+    for sec, weights in (("load", lo), ("agent", ag)):
+        nx, nu = sizes[sec]
+        ne = nx - 1 if (sec == "agent" and p["attitude_error"]) else nx
+        what = f"{p['agent']} agent" if sec == "agent" else "load"
+        for key, n, unit in (("Q", ne, "state"), ("Qf", ne, "state"), ("R", nu, "control")):
+            w = weights[key]
+            if isinstance(w, list) and len(w) != n:
+                note = " (attitude_error: nx - 1)" if unit == "state" and ne != nx else ""
+                _fail(source, f"{sec}.{key}", f"must be one number or {n} entries (the {what}'s "
+                                              f"{unit} width{note}), got {len(w)}")
+
+    # formation geometry: the cables must reach the agents' positions around the load
+    offsets = _formation_offsets(d, b, fm["radius"], fm["height"], fm["azimuth_offset"])
+    natural = [math.hypot(*o) for o in offsets]
     lengths = fm["cable_length"]
     if lengths is not None:
-        for i, ell in enumerate(lengths if isinstance(lengths, list) else [lengths] * b):
-            reach = fm["radius"] if d == 3 else abs(fm["radius"])
+        lengths = lengths if isinstance(lengths, list) else [lengths] * b
+        for i, ell in enumerate(lengths):
+            reach = math.hypot(*offsets[i][:-1])  # horizontal distance load -> agent i
             if ell <= reach:
                 _fail(source, "formation.cable_length",
-                      f"{ell:g} m must exceed the formation radius {fm['radius']:g} m")
-            expected = math.hypot(fm["radius"], fm["height"]) if d == 3 else None
-            if expected is not None and abs(ell - expected) > 1e-6 * max(1.0, expected):
+                      f"{ell:g} m must exceed the formation radius {fm['radius']:g} m"
+                      + (f" (agent {i} is {reach:.6g} m away horizontally)" if d == 2 else ""))
+            expected = natural[i]
+            if abs(ell - expected) > 1e-6 * max(1.0, expected):
+                agent = f" of agent {i}" if b > 1 else ""
                 _fail(source, "formation.cable_length",
-                      f"{ell:g} m disagrees with radius {fm['radius']:g} and height "
-                      f"{fm['height']:g} (sqrt(r² + h²) = {expected:.6g} m)")
+                      f"{ell:g} m{agent} disagrees with radius {fm['radius']:g} and height "
+                      f"{fm['height']:g} (the formation puts the agent {expected:.6g} m from "
+                      "the load)")
+    sep = fm["min_separation"]
+    default_sep = sep is None
+    if default_sep:
+        sep = 2 * QUADROTOR_BODY_RADIUS if p["agent"] == "quadrotor" else 0.0
+    for i in range(b):
+        for j in range(i + 1, b):
+            gap = math.dist(offsets[i], offsets[j])
+            if gap < sep * (1 - 1e-9):
+                why = (f" (2 × quadrotor body radius {QUADROTOR_BODY_RADIUS:g} m)"
+                       if default_sep else "")
+                _fail(source, "formation.radius",
+                      f"{fm['radius']:g} m puts agents {i} and {j} {gap:.3g} m apart, closer "
+                      f"than the minimum separation {sep:g} m{why}")
     s = c["solver"]
     if s["inner_first_max_iterations"] > 0 and s["inner_first_max_iterations"] < 1:
         _fail(source, "solver.inner_first_max_iterations", "must be 0 or >= 1")
@@ -276,13 +388,13 @@ def _read_toml(path: pathlib.Path, source: str) -> dict:
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise ConfigError(f"{source}: file not found") from None
+        raise ConfigError(_one_line(f"{source}: file not found")) from None
     except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{source}: cannot read: {e}") from None
+        raise ConfigError(_one_line(f"{source}: cannot read: {e}")) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{source}: TOML syntax error: {e}") from None
+        raise ConfigError(_one_line(f"{source}: TOML syntax error: {e}")) from None
 
 
 def builtin_path(name: str = DEFAULT_CONFIG):
@@ -294,6 +406,8 @@ def load_config(path=None, overrides=None) -> Config:
     """Read and validate a config. path None: the built-in default (3 quadrotors, R19 C).
 
     overrides: iterable of 'section.key=value' strings, or a dict {(section, key): value}.
+    Raises ConfigError (a ValueError) with one line "FILE: section.key: reason"; nothing is
+    compiled or written before the whole config is valid.
     """
     if path is None:
         p = pathlib.Path(str(builtin_path()))
@@ -302,8 +416,17 @@ def load_config(path=None, overrides=None) -> Config:
         p = pathlib.Path(path)
         source, name = str(path), p.stem
     raw = _read_toml(p, source)
-    items = overrides.items() if isinstance(overrides, dict) else \
-        [((s, k), v) for s, k, v in map(parse_override, overrides or [])]
+    if isinstance(overrides, str):
+        overrides = [overrides]
+    if isinstance(overrides, dict):
+        items = []
+        for k, value in overrides.items():
+            if not (isinstance(k, tuple) and len(k) == 2):
+                _fail(source, f"override {_show(k)}", "expected a (section, key) pair")
+            items.append((k, value))
+    else:
+        items = [((sec, key), v) for sec, key, v in
+                 (parse_override(t, source) for t in (overrides or []))]
     for (section, key), value in items:
         if not isinstance(raw.setdefault(section, {}), dict):
             _fail(source, f"[{section}]", "must be a table of keys")

@@ -1,18 +1,25 @@
 """Result files: `result.npz`, `summary.json` and figures, written atomically.
 
 Format (other tools read it): see README "Result files". Every file is first written to a
-temporary name in the same directory and then renamed over the final name (`os.replace`), so
-an interrupted run leaves either the previous file or the new one, never a broken one.
+temporary name in the same directory (`.NAME.XXXX.tmp`, hidden) and then renamed over the final
+name (`os.replace`), so an interrupted run leaves either the previous file or the new one, never
+a broken one. summary.json is written last and marks a complete run: overwriting a run (force)
+first removes the old summary.json, so an interrupted overwrite never pairs an old summary with
+a new result.npz. summary.json is strict JSON: a non-finite number (a failed solve's cost, say)
+is written as null.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import pathlib
 import tempfile
+import zipfile
 
 import numpy as np
+from numpy.lib.npyio import NpzFile
 
 RESULT_FILES = ("result.npz", "summary.json")
 REQUIRED_ARRAYS = ("t", "load_states", "load_controls", "agent_states", "agent_controls",
@@ -41,10 +48,41 @@ def atomic_write_bytes(path: pathlib.Path, write) -> None:
     except BaseException:
         pathlib.Path(tmp).unlink(missing_ok=True)
         raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(directory) -> None:
+    """Make a rename durable (best effort: not every platform can open a directory)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _json_safe(obj):
+    """obj with NumPy scalars/arrays as Python values and non-finite floats as None."""
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def write_json(path, obj) -> None:
-    atomic_write_bytes(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
+    text = json.dumps(_json_safe(obj), indent=2, allow_nan=False) + "\n"
+    atomic_write_bytes(path, lambda f: f.write(text.encode()))
 
 
 def write_npz(path, arrays: dict) -> None:
@@ -72,7 +110,11 @@ def result_arrays(solution) -> dict:
 
 
 def check_writable(directory, force: bool = False) -> pathlib.Path:
-    """Refuse a directory that already holds results unless force."""
+    """Refuse, before anything is computed or written, a directory that already holds results
+    (unless force) or that cannot be created or written. Creates nothing.
+
+    Raises OutputExistsError (a FileExistsError) with a one-line message.
+    """
     directory = pathlib.Path(directory)
     if directory.exists() and not directory.is_dir():
         raise OutputExistsError(f"{directory}: exists and is not a directory")
@@ -80,13 +122,26 @@ def check_writable(directory, force: bool = False) -> pathlib.Path:
     if existing and not force:
         raise OutputExistsError(f"{directory}: already holds {', '.join(existing)} "
                                 "(use --force to overwrite)")
+    # the nearest existing ancestor must be a directory we may create entries in
+    probe = directory.absolute()
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise OutputExistsError(f"{directory}: cannot be created ({probe} is not a directory)")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise OutputExistsError(f"{directory}: cannot be written ({probe} is not writable)")
     return directory
 
 
 def save(solution, directory, force: bool = False, figures: bool = True) -> pathlib.Path:
-    """Write result.npz, summary.json (and figures) of a solution into directory."""
+    """Write result.npz, summary.json (and figures) of a solution into directory.
+
+    Refuses (OutputExistsError) a directory holding results unless force. Each file is written
+    atomically; summary.json last.
+    """
     directory = check_writable(directory, force)
     directory.mkdir(parents=True, exist_ok=True)
+    (directory / "summary.json").unlink(missing_ok=True)  # the run is incomplete until rewritten
     write_npz(directory / "result.npz", result_arrays(solution))
     if figures:
         from jaxadmm import plots
@@ -97,27 +152,53 @@ def save(solution, directory, force: bool = False, figures: bool = True) -> path
 
 
 def load_result(directory) -> tuple[dict, dict]:
-    """Read back (arrays, summary) of a run directory, checking the schema."""
+    """Read back (arrays, summary) of a run directory, checking the schema.
+
+    Raises ResultFileError (a ValueError, one line) for a missing, truncated, unreadable or
+    foreign file. Never unpickles anything (np.load(..., allow_pickle=False)).
+    """
     directory = pathlib.Path(directory)
+    if not directory.is_dir():
+        raise ResultFileError(f"{directory}: not a run directory (missing)")
     npz, js = directory / "result.npz", directory / "summary.json"
     for f in (npz, js):
         if not f.is_file():
-            raise ResultFileError(f"{f}: missing")
+            raise ResultFileError(f"{f}: missing (an incomplete or foreign run directory?)")
     try:
-        with np.load(npz, allow_pickle=False) as z:
+        z = np.load(npz, allow_pickle=False)
+        if not isinstance(z, NpzFile):  # an .npy array saved under the name
+            raise ResultFileError(f"{npz}: not a result file (a single array, not an .npz)")
+        with z:
             arrays = {k: z[k] for k in z.files}
-    except Exception as e:  # zipfile.BadZipFile, ValueError, OSError, EOFError
-        raise ResultFileError(f"{npz}: not a readable result file ({type(e).__name__})") from None
+    except ResultFileError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
+        reason = " ".join(str(e).split()) or type(e).__name__
+        raise ResultFileError(f"{npz}: not a readable result file ({type(e).__name__}: "
+                              f"{reason[:200]})") from None
     try:
-        summary = json.loads(js.read_text())
+        summary = json.loads(js.read_bytes().decode("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ResultFileError(f"{js}: not valid JSON ({e})") from None
+        raise ResultFileError(f"{js}: not valid JSON ({' '.join(str(e).split())})") from None
+    except OSError as e:
+        raise ResultFileError(f"{js}: cannot read ({type(e).__name__})") from None
     missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
     if missing:
         raise ResultFileError(f"{npz}: missing arrays {', '.join(missing)}")
+    for k in REQUIRED_ARRAYS:
+        if not np.issubdtype(arrays[k].dtype, np.number):
+            raise ResultFileError(f"{npz}: array {k} is not numeric ({arrays[k].dtype})")
     if not isinstance(summary, dict) or "model" not in summary or "status" not in summary:
         raise ResultFileError(f"{js}: not a jaxadmm summary (no status/model)")
+    ndims = {"t": 1, "load_states": 2, "load_controls": 2, "agent_states": 3,
+             "agent_controls": 3, "violation_history": 1, "cost_history": 1}
+    for k, nd in ndims.items():
+        if arrays[k].ndim != nd:
+            raise ResultFileError(f"{npz}: array {k} has {arrays[k].ndim} dimensions, expected {nd}")
     N = arrays["t"].shape[0]
-    if arrays["load_states"].shape[0] != N or arrays["agent_states"].shape[1] != N:
-        raise ResultFileError(f"{npz}: state arrays disagree with t ({N} knots)")
+    if (arrays["load_states"].shape[0] != N or arrays["agent_states"].shape[1] != N
+            or arrays["load_controls"].shape[0] != N - 1
+            or arrays["agent_controls"].shape[1] != N - 1
+            or arrays["agent_controls"].shape[0] != arrays["agent_states"].shape[0]):
+        raise ResultFileError(f"{npz}: state/control arrays disagree with t ({N} knots)")
     return arrays, summary
