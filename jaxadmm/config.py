@@ -343,15 +343,17 @@ def _check_consistency(source, c):
         for key, n, unit in (("Q", ne, "state"), ("Qf", ne, "state"), ("R", nu, "control")):
             w = weights[key]
             if isinstance(w, list) and len(w) != n:
-                note = " (attitude_error: nx - 1)" if unit == "state" and ne != nx else ""
+                width = "state-error width (attitude_error)" if unit == "state" and ne != nx \
+                    else f"{unit} width"
                 _fail(source, f"{sec}.{key}", f"must be one number or {n} entries (the {what}'s "
-                                              f"{unit} width{note}), got {len(w)}")
+                                              f"{width}), got {len(w)}")
 
     # formation geometry: the cables must reach the agents' positions around the load
     offsets = _formation_offsets(d, b, fm["radius"], fm["height"], fm["azimuth_offset"])
     natural = [math.hypot(*o) for o in offsets]
     lengths = fm["cable_length"]
     if lengths is not None:
+        per_agent = isinstance(lengths, list) and b > 1
         lengths = lengths if isinstance(lengths, list) else [lengths] * b
         for i, ell in enumerate(lengths):
             reach = math.hypot(*offsets[i][:-1])  # horizontal distance load -> agent i
@@ -361,7 +363,7 @@ def _check_consistency(source, c):
                       + (f" (agent {i} is {reach:.6g} m away horizontally)" if d == 2 else ""))
             expected = natural[i]
             if abs(ell - expected) > 1e-6 * max(1.0, expected):
-                agent = f" of agent {i}" if b > 1 else ""
+                agent = f" (agent {i})" if per_agent else ""
                 _fail(source, "formation.cable_length",
                       f"{ell:g} m{agent} disagrees with radius {fm['radius']:g} and height "
                       f"{fm['height']:g} (the formation puts the agent {expected:.6g} m from "

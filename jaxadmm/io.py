@@ -34,8 +34,9 @@ class ResultFileError(ValueError):
     """A result file that is missing, truncated or not in the jaxadmm format."""
 
 
-def atomic_write_bytes(path: pathlib.Path, write) -> None:
-    """Call write(file_object) on a temporary file next to path, fsync it, rename it to path."""
+def _stage(path: pathlib.Path, write) -> pathlib.Path:
+    """Call write(file_object) on a new temporary file next to path (hidden, `.NAME.XXXX.tmp`),
+    fsync it and return its path; on any failure (KeyboardInterrupt included) remove it."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -44,10 +45,29 @@ def atomic_write_bytes(path: pathlib.Path, write) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+    except BaseException:
+        pathlib.Path(tmp).unlink(missing_ok=True)
+        raise
+    return pathlib.Path(tmp)
+
+
+def _commit(tmp: pathlib.Path, path: pathlib.Path) -> None:
+    try:
         os.replace(tmp, path)
     except BaseException:
         pathlib.Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: pathlib.Path, write) -> None:
+    """Call write(file_object) on a temporary file next to path, fsync it, rename it to path.
+
+    An interruption at any point leaves path as it was (or absent) and no temporary file
+    behind, except after a hard kill (SIGKILL, power loss), which can leave only the hidden
+    `.NAME.XXXX.tmp` file, never a partial `NAME`.
+    """
+    path = pathlib.Path(path)
+    _commit(_stage(path, write), path)
     _fsync_dir(path.parent)
 
 
@@ -80,9 +100,13 @@ def _json_safe(obj):
     return obj
 
 
+def _json_bytes(obj) -> bytes:
+    return (json.dumps(_json_safe(obj), indent=2, allow_nan=False) + "\n").encode()
+
+
 def write_json(path, obj) -> None:
-    text = json.dumps(_json_safe(obj), indent=2, allow_nan=False) + "\n"
-    atomic_write_bytes(path, lambda f: f.write(text.encode()))
+    data = _json_bytes(obj)
+    atomic_write_bytes(path, lambda f: f.write(data))
 
 
 def write_npz(path, arrays: dict) -> None:
@@ -136,18 +160,32 @@ def check_writable(directory, force: bool = False) -> pathlib.Path:
 def save(solution, directory, force: bool = False, figures: bool = True) -> pathlib.Path:
     """Write result.npz, summary.json (and figures) of a solution into directory.
 
-    Refuses (OutputExistsError) a directory holding results unless force. Each file is written
-    atomically; summary.json last.
+    Refuses (OutputExistsError) a directory holding results unless force. result.npz and
+    summary.json are both staged as temporary files first (the slow part: serialising and the
+    figures), then renamed into place one after the other, the old summary.json removed just
+    before: an interruption leaves the previous run intact, or (only inside the two renames) a
+    run without summary.json, which `load_result` reports as incomplete, never an old summary
+    beside a new result.npz.
     """
     directory = check_writable(directory, force)
     directory.mkdir(parents=True, exist_ok=True)
-    (directory / "summary.json").unlink(missing_ok=True)  # the run is incomplete until rewritten
-    write_npz(directory / "result.npz", result_arrays(solution))
-    if figures:
-        from jaxadmm import plots
+    npz, js = directory / "result.npz", directory / "summary.json"
+    arrays, summary = result_arrays(solution), solution.summary()
+    staged = []
+    try:
+        staged.append(_stage(npz, lambda f: np.savez(f, **arrays)))
+        staged.append(_stage(js, lambda f: f.write(_json_bytes(summary))))
+        if figures:
+            from jaxadmm import plots
 
-        plots.save_figures([solution], directory)
-    write_json(directory / "summary.json", solution.summary())  # last: marks a complete run
+            plots.save_figures([solution], directory)
+        js.unlink(missing_ok=True)
+        _commit(staged[0], npz)
+        _commit(staged[1], js)  # last: marks a complete run
+    finally:
+        for tmp in staged:
+            tmp.unlink(missing_ok=True)
+    _fsync_dir(directory)
     return directory
 
 

@@ -1,0 +1,106 @@
+"""ADMM on the R19 problems: convergence, the exported result re-simulated by an independent
+NumPy model, the batched agent block equal to agents solved one by one, one trace whatever b."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxadmm
+from jaxadmm import admm, io, solver
+from jaxadmm import team as tm
+from jaxadmm.status import Status
+from conftest import CONFIGS
+import reference_sim
+
+
+@pytest.fixture(scope="module")
+def di3_admm(tmp_path_factory):
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
+    sol = jaxadmm.solve(config, "admm")
+    out = jaxadmm.save(sol, tmp_path_factory.mktemp("di3") / "run")
+    return config, sol, out
+
+
+@pytest.fixture(scope="module")
+def di3_joint():
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
+    return jaxadmm.solve(config, "joint")
+
+
+def test_admm_converges_and_reaches_the_goal(di3_admm):
+    config, sol, _ = di3_admm
+    assert sol.converged and sol.status == "converged"
+    assert sol.max_violation <= config.solver["constraint_tolerance"]
+    assert sol.max_cable_length_error_m <= 1e-4
+    np.testing.assert_allclose(sol.load_states[-1, :3], [10.0, 0.0, 0.0], atol=1e-2)
+    # the history ends where the solution is
+    assert sol.history["max_violation"][-1] == pytest.approx(sol.max_violation)
+    assert len(sol.history["cost"]) == sol.outer_iterations
+
+
+def test_exported_result_is_physically_consistent(di3_admm):
+    _, sol, out = di3_admm
+    arrays, summary = io.load_result(out)
+    sim = reference_sim.resimulate(arrays, summary["model"])
+    assert sim["max_state_error"] < 1e-8
+    assert sim["cable_length_error"].max() < 1e-4
+    # Newton's third law on the exported forces: force on the load = −force on the agent
+    d, b = 3, 3
+    f_load = arrays["load_controls"].reshape(-1, b, d)
+    f_agent = np.transpose(arrays["agent_controls"][:, :, d:], (1, 0, 2))
+    np.testing.assert_allclose(f_load, -f_agent, atol=1e-3)
+
+
+def test_joint_matches_the_ipopt_optimum(di3_joint):
+    # CasADi + Ipopt on the same transcription: 3.434193 (experiments/baselines/ipopt_joint.py)
+    assert di3_joint.converged
+    assert di3_joint.cost == pytest.approx(3.434193, rel=1e-5)
+    assert di3_joint.max_violation < 1e-5
+
+
+def test_admm_cost_close_to_joint(di3_admm, di3_joint):
+    _, sol, _ = di3_admm
+    gap = sol.cost / di3_joint.cost - 1.0
+    assert gap >= -1e-3          # the joint optimum is a lower bound here (same local basin)
+    assert gap <= 0.5            # recorded honestly in the README; see the closing note
+
+
+def small_team(b, agent="double_integrator"):
+    overrides = [f"problem.num_agents={b}", "problem.knots=6", "solver.max_outer_iterations=2"]
+    path = CONFIGS / ("r19_3di_3d.toml" if agent == "double_integrator" else "r19_3quad.toml")
+    config = jaxadmm.load_config(path, overrides)
+    return config, *tm.from_config(config)
+
+
+def test_batched_agent_block_equals_one_by_one():
+    config, team, data, guess = small_team(3)
+    settings = solver.admm_settings(config)
+    XL, XA = tm.simulate(team, data, guess.UL, guess.UA)
+    c = admm.constraint_values(team, data, XL, guess.UL, XA, guess.UA)
+    lam = jax.tree.map(lambda a: 0.1 * jnp.ones_like(a), c)
+    mu = jax.tree.map(lambda a: 10.0 * jnp.ones_like(a), c)
+    batched = admm.solve_agents(team, data, XL, guess.UL, lam, mu, guess.UA, settings, 50, 50)
+    ad = admm._agent_data(data, XL, guess.UL, lam, mu)
+    prob = admm.AgentSubproblem(team)
+    for i in range(team.num_agents):
+        di = jax.tree.map(lambda a: a[i], ad)
+        one = jaxadmm.ilqr.solve(prob, di, data.x0_agents[i], guess.UA[i], settings.inner, 50, 50)
+        np.testing.assert_allclose(batched.U[i], one.U, atol=1e-10)
+        np.testing.assert_allclose(batched.X[i], one.X, atol=1e-10)
+
+
+def test_agent_subproblem_is_traced_once_whatever_b(monkeypatch):
+    counts = {}
+    original = admm.AgentSubproblem.stage_residual
+
+    def counting(self, *args):
+        counts[self.team.num_agents] = counts.get(self.team.num_agents, 0) + 1
+        return original(self, *args)
+
+    monkeypatch.setattr(admm.AgentSubproblem, "stage_residual", counting)
+    for b in (2, 5):
+        config, team, data, guess = small_team(b)
+        admm.solve.lower(team, data, guess.UL, guess.UA, solver.admm_settings(config),
+                         **solver.admm_static(config, "admm"))
+    assert counts[2] == counts[5] > 0

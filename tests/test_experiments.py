@@ -1,0 +1,45 @@
+"""Every script in experiments/ runs in its quick mode (so the examples never rot)."""
+
+import sys
+
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "experiments"))
+
+
+def test_reproduce_r19_quick(tmp_path):
+    import reproduce_r19
+
+    rows = reproduce_r19.main(["--quick", "--out", str(tmp_path)])
+    by_method = {r["method"]: r for r in rows}
+    assert by_method["joint"]["status"] == "converged"
+    assert (tmp_path / "r19_3di_3d" / "violation_all.png").stat().st_size > 1000
+    assert (tmp_path / "r19_3di_3d" / "admm-report" / "summary.json").exists()
+
+
+def test_bench_ilqr_quick():
+    import bench_ilqr
+
+    rows = bench_ilqr.main(["--quick"])
+    assert [r["b"] for r in rows] == [1, 3]
+    assert all(r["per_iteration_ms"] > 0 for r in rows)
+
+
+def test_bench_admm_quick():
+    import bench_admm
+
+    rows = bench_admm.main(["--quick", "--config", str(ROOT / "configs" / "r19_3di_3d.toml")])
+    assert {r["method"] for r in rows} == {"admm", "admm-parallel", "joint"}
+    joint = next(r for r in rows if r["method"] == "joint")
+    assert joint["status"] == 0
+
+
+def test_ipopt_baseline_imports_or_skips():
+    pytest.importorskip("casadi")
+    from baselines import ipopt_joint
+
+    res = ipopt_joint.solve_joint("B", init="straight_line")
+    assert res["success"]
+    assert res["cost"] == pytest.approx(3.434193, rel=1e-5)
