@@ -325,9 +325,15 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
         mu = jax.tree.map(lambda m: jnp.minimum(m * factor, settings.penalty_max), s.mu)
 
         cost = tm.team_cost(team, data, L.X, L.U, A.X, A.U)
-        finite = jnp.isfinite(cost) & jnp.isfinite(primal) & jnp.isfinite(dual)
+        # a subproblem whose line search failed did not move: its zero dual residual is no
+        # evidence of convergence
+        inner_failed = (L.status == Status.LINE_SEARCH_FAILED) | \
+            jnp.any(A.status == Status.LINE_SEARCH_FAILED)
+        inner_nonfinite = (L.status == Status.NONFINITE) | jnp.any(A.status == Status.NONFINITE)
+        finite = jnp.isfinite(cost) & jnp.isfinite(primal) & jnp.isfinite(dual) & \
+            ~inner_nonfinite
         done = (primal <= settings.constraint_tolerance) & \
-            (dual <= settings.dual_tolerance * lam_scale)
+            (dual <= settings.dual_tolerance * lam_scale) & ~inner_failed
         status = jnp.where(done, Status.CONVERGED, Status.RUNNING)
         status = jnp.where(finite, status, Status.NONFINITE).astype(jnp.int32)
         keep = finite

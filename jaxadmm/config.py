@@ -332,7 +332,8 @@ def _check_consistency(source, c):
         _fail(source, "formation.cable_length",
               f"must be one number or {b} (num_agents), got {len(v)}")
     if isinstance(ag["mass"], list) and len(ag["mass"]) != b:
-        _fail(source, "agent.mass", f"must be one number or {b} (num_agents), got {len(ag['mass'])}")
+        _fail(source, "agent.mass",
+              f"must be one number or {b} (num_agents), got {len(ag['mass'])}")
 
     # cost weights: a scalar, or a diagonal with one entry per state (error) / control
     sizes = body_sizes(p)

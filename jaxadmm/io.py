@@ -203,6 +203,16 @@ def load_result(directory) -> tuple[dict, dict]:
         if not f.is_file():
             raise ResultFileError(f"{f}: missing (an incomplete or foreign run directory?)")
     try:
+        with open(npz, "rb") as f:
+            magic = f.read(6)
+    except OSError as e:
+        raise ResultFileError(f"{npz}: cannot read ({type(e).__name__})") from None
+    if magic.startswith(b"\x93NUMPY"):
+        raise ResultFileError(f"{npz}: not a result file (a single array, not an .npz)")
+    if not magic.startswith(b"PK"):
+        what = "empty" if not magic else "not a zip archive"
+        raise ResultFileError(f"{npz}: not a readable result file ({what})")
+    try:
         z = np.load(npz, allow_pickle=False)
         if not isinstance(z, NpzFile):  # an .npy array saved under the name
             raise ResultFileError(f"{npz}: not a result file (a single array, not an .npz)")
@@ -232,7 +242,8 @@ def load_result(directory) -> tuple[dict, dict]:
              "agent_controls": 3, "violation_history": 1, "cost_history": 1}
     for k, nd in ndims.items():
         if arrays[k].ndim != nd:
-            raise ResultFileError(f"{npz}: array {k} has {arrays[k].ndim} dimensions, expected {nd}")
+            raise ResultFileError(f"{npz}: array {k} has {arrays[k].ndim} dimensions, "
+                                  f"expected {nd}")
     N = arrays["t"].shape[0]
     if (arrays["load_states"].shape[0] != N or arrays["agent_states"].shape[1] != N
             or arrays["load_controls"].shape[0] != N - 1

@@ -16,7 +16,7 @@ import numpy as np
 
 from jaxadmm import admm, auglag, ilqr, joint
 from jaxadmm import team as tm
-from jaxadmm.config import Config, METHODS, ConfigError
+from jaxadmm.config import METHODS, Config, ConfigError, from_dict
 from jaxadmm.status import Status
 
 
@@ -149,6 +149,7 @@ def solve(config: Config, method: str | None = None, progress: bool = False) -> 
     progress: call the hook registered with `admm.set_progress_hook` after every ADMM outer
     iteration (compiled in only when asked, so a plain solve is not slowed).
     """
+    config = from_dict(config.to_dict(), config.source, config.name)  # re-check: ConfigError
     method = method or config.solver["method"]
     if method not in METHODS:
         raise ConfigError(f"{config.source}: solver.method: must be one of "
@@ -191,7 +192,8 @@ def solve(config: Config, method: str | None = None, progress: bool = False) -> 
     history = {k: np.asarray(v)[:K] for k, v in hist.items()}
     return Solution(
         method=method, status=Status(status).label, status_code=status,
-        converged=status == Status.CONVERGED, outer_iterations=outer, cost=cost,
+        converged=status == Status.CONVERGED and np.isfinite(violation), outer_iterations=outer,
+        cost=cost,
         max_violation=violation, max_cable_length_error_m=length_err,
         solve_time_s=t_solve, compile_time_s=t_compile,
         t=np.arange(N) * config.dt, load_states=np.asarray(XL), load_controls=np.asarray(UL),

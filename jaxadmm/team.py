@@ -5,8 +5,8 @@ Agent i's coupling constraints with the load, at knots k = 0..N-2 (stage) and N-
 
 - force model (R19 formulation (12)):  f_load,i + f_agent,i = 0  (d),  ‖r_i − r_L‖² − ℓ_i² = 0
 - tension model (RAL20):               γ_agent,i − γ_load,i = 0  (1),  ‖r_i − r_L‖² − ℓ_i² = 0
-terminal: ‖r_i − r_L‖² − ℓ_i² = 0. With `terminal_goal`, every body also has the local terminal
-constraint x_N = x_goal (the R19 2-D experiment).
+terminal: ‖r_i − r_L‖² − ℓ_i² = 0. With `terminal_goal`, every body instead has the local
+terminal constraint x_N = x_goal (the R19 2-D experiment; the goals satisfy the distances).
 
 Shapes: load X_L: (N, nxL), U_L: (N-1, nuL); agents X_A: (b, N, nx), U_A: (b, N-1, nu).
 """
@@ -115,7 +115,10 @@ def distance_constraint(team: Team, length, x_agent, x_load):
 
 
 def terminal_coupling(team: Team, length, x_agent, x_load):
-    """-> (1,)."""
+    """-> (1,), or (0,) with terminal goals (the goals already fix both ends; keeping both
+    would make the terminal multipliers non-unique)."""
+    if team.terminal_goal:
+        return jnp.zeros((0,), x_agent.dtype)
     return distance_constraint(team, length, x_agent, x_load)[None]
 
 

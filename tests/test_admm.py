@@ -14,9 +14,15 @@ from conftest import CONFIGS
 import reference_sim
 
 
+# the gentler schedule of experiments/reproduce_r19.py ("tuned")
+TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3.0", "solver.penalty_max=1e4",
+         "solver.inner_cost_tolerance=1e-6", "solver.max_outer_iterations=100",
+         "solver.constraint_tolerance=1e-4"]
+
+
 @pytest.fixture(scope="module")
 def di3_admm(tmp_path_factory):
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", TUNED)
     sol = jaxadmm.solve(config, "admm")
     out = jaxadmm.save(sol, tmp_path_factory.mktemp("di3") / "run")
     return config, sol, out
@@ -62,8 +68,17 @@ def test_joint_matches_the_ipopt_optimum(di3_joint):
 def test_admm_cost_close_to_joint(di3_admm, di3_joint):
     _, sol, _ = di3_admm
     gap = sol.cost / di3_joint.cost - 1.0
-    assert gap >= -1e-3          # the joint optimum is a lower bound here (same local basin)
-    assert gap <= 0.5            # recorded honestly in the README; see the closing note
+    assert gap >= -1e-3          # the joint optimum is a lower bound here
+    # measured +2.3 % (sequential ADMM stops in a nearby local optimum); the 1 % target of the
+    # issue is not met, see README "ADMM against the joint solve"
+    assert gap <= 0.03
+
+
+def test_parallel_admm_on_b_is_within_one_percent(di3_joint):
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", TUNED)
+    sol = jaxadmm.solve(config, "admm-parallel")
+    assert sol.converged
+    assert sol.cost <= 1.01 * di3_joint.cost
 
 
 def small_team(b, agent="double_integrator"):
