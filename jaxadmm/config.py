@@ -119,7 +119,30 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "joint_inner_cost_tolerance": F("float", 1e-6, **POS),
         "joint_constraint_tolerance": F("float", 1e-6, **POS),
     },
+    # `jaxadmm batch`: uniform ranges [low, high] of the sampled formation parameters; an
+    # absent range keeps the config's own value for every problem (see jaxadmm.batch)
+    "batch": {
+        "radius": F("vector", None, optional=True, **NONNEG, doc="[low, high] m"),
+        "height": F("vector", None, optional=True, **POS,
+                    doc="[low, high] m (not with cable_length)"),
+        "azimuth_offset": F("vector", None, optional=True, doc="[low, high] radians"),
+        "cable_length": F("vector", None, optional=True, **POS,
+                          doc="[low, high] m; the height follows as sqrt(length² − radius²); "
+                              "default: the length from radius and height"),
+        "goal_distance": F("vector", None, optional=True, **NONNEG,
+                           doc="[low, high] m, horizontal load displacement start -> goal"),
+        "goal_heading": F("vector", None, optional=True,
+                          doc="[low, high] radians from +x (3-D only)"),
+        "load_mass": F("vector", None, optional=True, **POS, doc="[low, high] kg"),
+        "agent_mass": F("vector", None, optional=True, **POS,
+                        doc="[low, high] kg, one mass for all agents of a problem"),
+        "seed": F("int", 0, low=0, high=2**63 - 1, doc="seed of the sampler"),
+        "chunk_size": F("int", 64, low=1, high=100000,
+                        doc="problems per compiled call (one shape; the last chunk is padded)"),
+    },
 }
+BATCH_RANGES = ("radius", "height", "azimuth_offset", "cable_length", "goal_distance",
+                "goal_heading", "load_mass", "agent_mass")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,6 +156,7 @@ class Config:
     load: MappingProxyType
     agent: MappingProxyType
     solver: MappingProxyType
+    batch: MappingProxyType
 
     @property
     def dt(self) -> float:
@@ -385,6 +409,44 @@ def _check_consistency(source, c):
     s = c["solver"]
     if s["inner_first_max_iterations"] > 0 and s["inner_first_max_iterations"] < 1:
         _fail(source, "solver.inner_first_max_iterations", "must be 0 or >= 1")
+    _check_batch(source, c)
+
+
+def _check_batch(source, c):
+    """[batch]: every range a [low, high] pair; every sampled formation valid (the extreme
+    radius keeps the agents apart, cables longer than the largest radius)."""
+    p, fm, bt = c["problem"], c["formation"], c["batch"]
+    d, b = p["dim"], p["num_agents"]
+    for key in BATCH_RANGES:
+        r = bt[key]
+        if r is None:
+            continue
+        if len(r) != 2:
+            _fail(source, f"batch.{key}", f"must be a range [low, high], got {len(r)} entries")
+        if r[0] > r[1]:
+            _fail(source, f"batch.{key}", f"low {r[0]:g} exceeds high {r[1]:g}")
+    if bt["height"] is not None and bt["cable_length"] is not None:
+        _fail(source, "batch.cable_length", "give a range of height or of cable_length, not "
+                                            "both (the height follows from length and radius)")
+    if bt["goal_heading"] is not None and d != 3:
+        _fail(source, "batch.goal_heading", "needs dim = 3 (2-D loads move along x only)")
+    r_low, r_high = bt["radius"] if bt["radius"] is not None else (fm["radius"], fm["radius"])
+    if bt["cable_length"] is not None:
+        if bt["cable_length"][0] <= r_high:  # the horizontal reach is at most the radius
+            _fail(source, "batch.cable_length",
+                  f"low {bt['cable_length'][0]:g} m must exceed the largest radius {r_high:g} m")
+    if bt["radius"] is not None and b > 1:
+        sep = fm["min_separation"]
+        default_sep = sep is None
+        if default_sep:
+            sep = 2 * QUADROTOR_BODY_RADIUS if p["agent"] == "quadrotor" else 0.0
+        # every pair's distance grows with the radius: the smallest radius decides
+        offsets = _formation_offsets(d, b, r_low, 1.0, 0.0)
+        gap = min(math.dist(offsets[i], offsets[j]) for i in range(b) for j in range(i + 1, b))
+        if gap < sep * (1 - 1e-9):
+            _fail(source, "batch.radius",
+                  f"low {r_low:g} m puts agents {gap:.3g} m apart, closer than the minimum "
+                  f"separation {sep:g} m")
 
 
 def _read_toml(path: pathlib.Path, source: str) -> dict:

@@ -119,3 +119,19 @@ def test_agent_subproblem_is_traced_once_whatever_b(monkeypatch):
         admm.solve.lower(team, data, guess.UL, guess.UA, solver.admm_settings(config),
                          **solver.admm_static(config, "admm"))
     assert counts[2] == counts[5] > 0
+
+
+def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
+                                 TUNED + ["problem.cable_model=tension"])
+    sol = jaxadmm.solve(config, "admm-parallel")
+    assert sol.converged and sol.max_violation <= 1e-4
+    arrays, summary = io.load_result(jaxadmm.save(sol, tmp_path / "tension"))
+    assert arrays["load_controls"].shape == (10, 3) and arrays["agent_controls"].shape[-1] == 4
+    sim = reference_sim.resimulate(arrays, summary["model"])
+    assert sim["max_state_error"] < 1e-8
+    assert sim["cable_length_error"].max() < 1e-4
+    # equal tensions at both ends of every cable
+    np.testing.assert_allclose(arrays["load_controls"].T, arrays["agent_controls"][:, :, 3],
+                               atol=1e-3)
+    np.testing.assert_allclose(sol.load_states[-1, :3], [10.0, 0.0, 0.0], atol=1e-2)
