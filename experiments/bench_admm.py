@@ -14,23 +14,13 @@ import statistics
 import sys
 import time
 
-import jax
+from benchtools import median_time
 
 import jaxadmm
 from jaxadmm import admm, joint, solver
 from jaxadmm import team as tm
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-def median_solve(fn, repeats):
-    jax.block_until_ready(fn())
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts), out
 
 
 def jax_rows(config, repeats):
@@ -50,7 +40,7 @@ def jax_rows(config, repeats):
         t0 = time.perf_counter()
         compiled = fn.lower(team, data, guess.UL, guess.UA, st, **static).compile()
         t_compile = time.perf_counter() - t0
-        t, out = median_solve(lambda: compiled(data, guess.UL, guess.UA, st), repeats)
+        t, out = median_time(lambda: compiled(data, guess.UL, guess.UA, st), repeats)
         if method == "joint":
             sol, XL, UL, XA, UA = out
         else:

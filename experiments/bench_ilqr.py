@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 
 import jax
+from benchtools import median_time
 import jax.numpy as jnp
 import numpy as np
 
@@ -40,16 +40,6 @@ def flight(N, b, dtype, seed=0):
     items = [one(i) for i in range(b)]
     stack = jax.tree.map(lambda *a: jnp.stack(a), *items)
     return prob, items, stack
-
-
-def median_time(fn, repeats):
-    out = jax.block_until_ready(fn())
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts), out
 
 
 def run_case(N, b, dtype, iterations, repeats, baseline):

@@ -309,8 +309,8 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
         c = constraint_values(team, data, L.X, L.U, A.X, A.U)
         primal = max_abs(c)
         dual = max_abs(jax.tree.map(lambda m, a, h: m * (a - h), s.mu, c, c_half))
-        lam = jax.tree.map(lambda l, m, v: jnp.clip(l + m * v, -settings.lambda_max,
-                                                    settings.lambda_max), s.lam, s.mu, c)
+        lam = jax.tree.map(lambda l, m, v: cons.update_eq(l, m, v, settings.lambda_max),
+                           s.lam, s.mu, c)
         lam_scale = jnp.maximum(1.0, max_abs(lam))
         if schedule == "geometric":
             factor = settings.penalty_scaling
@@ -366,17 +366,3 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
     return Solution(s.XL, s.UL, s.XA, s.UA, cost, s.primal, length_err, s.primal, s.dual,
                     status.astype(jnp.int32), s.outer, s.lam, s.mu, s.history, s.iterates)
 
-
-def lagrangian_gradient(team: tm.Team, data: tm.TeamData, UL, UA, lam: Duals):
-    """∇_U of the team's Lagrangian J(U) + λᵀc(U) through the joint rollout.
-
-    -> (gL: (N-1, nuL), gA: (b, N-1, nu)). Zero (with the right λ) at a KKT point.
-    """
-
-    def lagrangian(UL, UA):
-        XL, XA = tm.simulate(team, data, UL, UA)
-        c = constraint_values(team, data, XL, UL, XA, UA)
-        lin = sum(jnp.sum(l * v) for l, v in zip(lam, c))
-        return tm.team_cost(team, data, XL, UL, XA, UA) + lin
-
-    return jax.grad(lagrangian, argnums=(0, 1))(UL, UA)

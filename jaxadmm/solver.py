@@ -155,7 +155,7 @@ def solve(config: Config, method: str | None = None, progress: bool = False) -> 
         raise ConfigError(f"{config.source}: solver.method: must be one of "
                           f"{', '.join(METHODS)}; got {method!r}")
     team, data, guess = tm.from_config(config)
-    N, b = config.problem["knots"], team.num_agents
+    N = config.problem["knots"]
     if method == "joint":
         s = config.solver
         static = dict(max_outer_iterations=s["max_outer_iterations"],

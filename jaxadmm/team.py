@@ -97,7 +97,6 @@ def cable_slice(team: Team, i):
 
 def stage_coupling(team: Team, length, i, x_agent, u_agent, x_load, u_load):
     """Coupling constraints of agent i at a stage knot. -> (stage_coupling_dim,)."""
-    d = team.dim
     start, width = cable_slice(team, i)
     load_cable = jax.lax.dynamic_slice_in_dim(u_load, start, width)
     agent_cable = u_agent[team.agent.n_act:]
@@ -184,22 +183,6 @@ def team_cost(team: Team, data: TeamData, XL, UL, XA, UA):
     return lc + jnp.sum(ac)
 
 
-def terminal_goal_violation(team: Team, data: TeamData, XL, XA):
-    """max |x_N − x_goal| over bodies when terminal_goal is set, else 0."""
-    if not team.terminal_goal:
-        return jnp.zeros((), XL.dtype)
-    vl = jnp.max(jnp.abs(XL[-1] - data.load.cost.x_ref[-1]))
-    va = jnp.max(jnp.abs(XA[:, -1] - data.agents.cost.x_ref[:, -1]))
-    return jnp.maximum(vl, va)
-
-
-def max_violation(team: Team, data: TeamData, XL, UL, XA, UA):
-    """max |c| over every coupling constraint (distance in squared form) and local goal."""
-    stage, term = all_coupling(team, data, XL, UL, XA, UA)
-    v = jnp.maximum(jnp.max(jnp.abs(stage)), jnp.max(jnp.abs(term)))
-    return jnp.maximum(v, terminal_goal_violation(team, data, XL, XA))
-
-
 # --- building a team from a formation ------------------------------------------------------
 
 def formation_offsets(dim: int, num_agents: int, radius, height, azimuth_offset=0.0):
@@ -272,7 +255,6 @@ def from_config(config):
     agent_params = jax.tree.map(lambda *a: jnp.stack(a), *plist)
 
     # states
-    nxL, nx = team.load.nx, agent.nx
     x0L = np.concatenate([load_start, np.zeros(d)])
     xgL = np.concatenate([load_goal, np.zeros(d)])
 

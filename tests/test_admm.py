@@ -9,7 +9,6 @@ import pytest
 import jaxadmm
 from jaxadmm import admm, io, solver
 from jaxadmm import team as tm
-from jaxadmm.status import Status
 from conftest import CONFIGS
 import reference_sim
 

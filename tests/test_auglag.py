@@ -3,7 +3,6 @@ goal, against SciPy's SLSQP on the same transcription (decision variables: the c
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import minimize

@@ -20,18 +20,6 @@ def conjugate(q):
     return q * jnp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
-def rotation_matrix(q):
-    """R(q): (3, 3), maps body vectors to world vectors for a unit q: (4,)."""
-    w, x, y, z = q
-    return jnp.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def body_z_axis(q):
     """Third column of R(q/‖q‖): the body z axis in the world, for any nonzero q: (4,) -> (3,)."""
     w, x, y, z = q
