@@ -1,5 +1,5 @@
-"""Benchmark: the 3-quadrotor problem (R19 C) after compilation: ADMM, parallel ADMM and the
-joint AL-iLQR, and CasADi + Ipopt (MUMPS) on the same joint problem when casadi is installed
+"""Benchmark: the 3-quadrotor problem (R19 C) after compilation: ADMM and parallel ADMM (the
+config's report schedule and the tuned one), the joint AL-iLQR, and CasADi + Ipopt (MUMPS) on the same joint problem when casadi is installed
 (`pip install .[bench]`). Medians of repeats, measured in one run, with the ratios.
 
     python experiments/bench_admm.py [--repeats 11]
@@ -23,10 +23,15 @@ from jaxadmm import team as tm
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def jax_rows(config, repeats):
+TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3.0", "solver.penalty_max=1e4",
+         "solver.inner_cost_tolerance=1e-6", "solver.constraint_tolerance=1e-4",
+         "solver.max_outer_iterations=100"]
+
+
+def jax_rows(config, repeats, methods=("admm", "admm-parallel", "joint"), label=""):
     team, data, guess = tm.from_config(config)
     rows = []
-    for method in ("admm", "admm-parallel", "joint"):
+    for method in methods:
         if method == "joint":
             st = solver.joint_settings(config)
             s = config.solver
@@ -46,7 +51,7 @@ def jax_rows(config, repeats):
         else:
             sol = out
             XL, UL, XA, UA = out.XL, out.UL, out.XA, out.UA
-        rows.append(dict(method=method, time_s=t, compile_s=t_compile,
+        rows.append(dict(method=method + label, time_s=t, compile_s=t_compile,
                          cost=float(tm.team_cost(team, data, XL, UL, XA, UA)),
                          violation=float(sol.max_violation), status=int(sol.status),
                          outer=int(sol.outer_iterations)))
@@ -79,6 +84,9 @@ def main(argv=None):
     repeats = 1 if args.quick else args.repeats
     config = jaxadmm.load_config(args.config, ["problem.knots=6"] if args.quick else [])
     rows = jax_rows(config, repeats)
+    if not args.quick:  # the gentler schedule of experiments/reproduce_r19.py
+        tuned = jaxadmm.load_config(args.config, TUNED)
+        rows += jax_rows(tuned, repeats, ("admm", "admm-parallel"), " (tuned)")
     if not args.quick:
         r = ipopt_row(max(3, repeats // 2))
         if r:
