@@ -1,0 +1,47 @@
+"""`jaxadmm solve --view`: the compiled ADMM loop feeds the live viewer after every outer
+iteration through the progress hook; a solve without it has no host callback at all."""
+
+import threading
+
+import numpy as np
+
+import jaxadmm
+from jaxadmm import admm, solver
+from jaxadmm import team as tm
+from jaxadmm.viewer import LiveView
+from conftest import CONFIGS
+
+SMALL = ["problem.knots=5", "solver.max_outer_iterations=4"]
+
+
+def test_progress_hook_feeds_the_live_view_every_outer_iteration():
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", SMALL)
+    before = set(threading.enumerate())
+    live = LiveView(port=0, dt=config.dt)
+    seen = []
+
+    def hook(i, violation, dual, cost, penalty, XL, XA):
+        seen.append((int(i), np.array(XL), np.array(XA)))
+        live.update(int(i), XL, XA, float(violation), float(cost))
+
+    admm.set_progress_hook(hook)
+    try:
+        sol = jaxadmm.solve(config, "admm", progress=True)
+    finally:
+        admm.set_progress_hook(None)
+    assert [i for i, _, _ in seen] == list(range(sol.outer_iterations))
+    # the last update is the returned trajectory
+    np.testing.assert_allclose(seen[-1][1], sol.load_states)
+    np.testing.assert_allclose(seen[-1][2], sol.agent_states)
+    assert live.wait_drawn(sol.outer_iterations - 1, timeout=30.0)
+    live.close()
+    assert set(threading.enumerate()) <= before | {threading.current_thread()}
+
+
+def test_a_plain_solve_compiles_no_host_callback():
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", SMALL)
+    team, data, guess = tm.from_config(config)
+    args = (team, data, guess.UL, guess.UA, solver.admm_settings(config))
+    plain = admm.solve.lower(*args, **solver.admm_static(config, "admm")).as_text()
+    live = admm.solve.lower(*args, **solver.admm_static(config, "admm", progress=True)).as_text()
+    assert "callback" not in plain and "callback" in live
