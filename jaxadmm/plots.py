@@ -27,7 +27,8 @@ def trajectories_figure(solution, path):
     d = solution.load_states.shape[1] // 2
     views = [(0, 1, "x [m]", "y [m]", "top"), (0, 2, "x [m]", "z [m]", "side")] if d == 3 \
         else [(0, 1, "x [m]", "height [m]", "side")]
-    fig, axes = plt.subplots(len(views), 1, figsize=(7, 3.2 * len(views)), squeeze=False)
+    fig, axes = plt.subplots(len(views), 1, figsize=(7, 3.4 * len(views)), squeeze=False,
+                             constrained_layout=True)
     colors = plt.cm.tab10.colors
     for ax, (i, j, xl, yl, title) in zip(axes[:, 0], views):
         L = solution.load_states
