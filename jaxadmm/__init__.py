@@ -17,6 +17,7 @@ from jaxadmm.config import Config, ConfigError, load_config  # noqa: E402
 from jaxadmm.io import OutputExistsError, ResultFileError, load_result, save  # noqa: E402
 from jaxadmm.solver import Solution, solve  # noqa: E402
 from jaxadmm.status import Status  # noqa: E402
+from jaxadmm import batch  # noqa: E402,F401  (jaxadmm.batch.solve_batch)
 
 __all__ = ["Config", "ConfigError", "OutputExistsError", "ResultFileError", "Solution", "Status",
            "load_config", "load_result", "save", "solve"]

@@ -28,8 +28,11 @@ problem must have the same shapes (b agents, N knots, the same model and options
 Solving (`solve_batch`): `jax.jit(jax.vmap(admm.solve))` over the problem axis of `TeamData`
 and the initial guesses; the ADMM settings are shared. A batched `lax.while_loop` runs until
 every lane has stopped and selects, lane by lane, the old state for lanes whose condition is
-false, so a converged problem is frozen exactly where it stopped (its results equal a single
-solve of the same config; `tests/test_batch.py` checks it to 1e-8). The price: every lane
+false, so a converged problem is frozen exactly where it stopped: its results equal a single
+solve of the same config up to rounding (`tests/test_batch.py` checks 1e-8 on double
+integrators; the batched XLA kernels round differently, and on the quadrotor problem that
+difference, 1e-8 relative after the first outer iteration, can grow over many outer iterations
+as any perturbation of these sensitive solves does). The price: every lane
 costs as much as the slowest one, in every inner and outer loop. Inner iLQR solves run to a
 cost tolerance, so under vmap they wait for the slowest agent of the slowest problem. Use
 small fixed inner caps for batches (`solver.inner_max_iterations`, with a larger
@@ -65,10 +68,10 @@ built with `jax.make_array_from_callback`, results are gathered with
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import pathlib
 import time
-from typing import Any, Sequence
 
 import jax
 import numpy as np
@@ -83,7 +86,7 @@ TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3", "solver.pena
          "solver.inner_cost_tolerance=1e-6", "solver.constraint_tolerance=1e-4",
          "solver.max_outer_iterations=100"]
 # small fixed inner caps: under vmap every lane waits for the slowest inner solve
-BATCH_CAPS = ["solver.inner_max_iterations=10", "solver.inner_first_max_iterations=50"]
+BATCH_CAPS = ["solver.inner_max_iterations=5", "solver.inner_first_max_iterations=50"]
 
 BATCH_FILES = ("batch.npz", "batch_summary.json")
 BATCH_FIGURES = ("batch_success.png", "batch_iterations.png")
@@ -181,7 +184,8 @@ class BatchResult:
 
     compile_time_s: the one compilation (lower + compile, first chunk's shape);
     solve_time_s: the compiled calls of all chunks, transfers included (the pads too);
-    build_time_s: sampling, configs and problem arrays on the host.
+    build_time_s: sampling, configs and problem arrays on the host. Each solution's own
+    solve_time_s is its share of its chunk's time, its compile_time_s the batch's.
     """
 
     config: Config
@@ -277,9 +281,15 @@ def chunk_shape(num: int, chunk_size: int, num_devices: int) -> int:
 
 
 def batched_solver(team, static: dict):
-    """jit(vmap(admm.solve)) over (data, UL0, UA0), the settings shared."""
+    """jit(vmap(admm.solve)) over (data, UL0, UA0), the settings shared. One function per
+    (team, static options), so a repeated batch of the same shapes reuses its compilation."""
+    return _batched_solver(team, tuple(sorted(static.items())))
+
+
+@functools.lru_cache(maxsize=16)
+def _batched_solver(team, static: tuple):
     def one(data, UL0, UA0, settings):
-        return admm.solve(team, data, UL0, UA0, settings, **static)
+        return admm.solve(team, data, UL0, UA0, settings, **dict(static))
 
     return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None)))
 
@@ -357,17 +367,17 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
         return put((data, UL, UA))
 
     chunks = [list(range(s, min(s + C, num))) for s in range(0, num, C)]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=num, desc="batch", unit="problem", leave=True)
     t0 = time.perf_counter()
     first = chunk_inputs(chunks[0])
     t_build += time.perf_counter() - t0
     t0 = time.perf_counter()
     compiled = fn.lower(*first, settings).compile()
     t_compile = time.perf_counter() - t0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=num, desc="batch", unit="problem", leave=True)
 
     dtype_N = configs[0].problem["knots"]
     results: list = [None] * num

@@ -1,4 +1,5 @@
-"""Command line: `jaxadmm solve [CONFIG] ...` and `jaxadmm view RUN_DIR ...`.
+"""Command line: `jaxadmm solve [CONFIG] ...`, `jaxadmm batch [CONFIG] --num M ...` and
+`jaxadmm view RUN_DIR ...`.
 
 Exit codes: 0 converged (or viewer closed), 1 solved but not converged (the result is still
 saved, marked with its status), 2 bad input (one line on stderr, no traceback, nothing
@@ -38,6 +39,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="overwrite existing results")
     s.add_argument("--view", action="store_true", help="show the solve live in the viewer")
     s.add_argument("--quiet", action="store_true", help="no per-iteration lines")
+    b = sub.add_parser("batch", help="solve M sampled formations ([batch] ranges) with one "
+                       "compiled, vmapped solve, sharded over the devices")
+    b.add_argument("config", nargs="?", help="TOML config (default: built-in r19_3quad)")
+    b.add_argument("--num", type=int, required=True, metavar="M", help="number of problems")
+    b.add_argument("--seed", type=int, help="sampler seed (default batch.seed)")
+    b.add_argument("--out", help="output directory (default runs/<config name>_batch/)")
+    b.add_argument("--devices", type=int, metavar="K",
+                   help="shard over the first K devices (default all of jax.devices())")
+    b.add_argument("--chunk", type=int, metavar="C",
+                   help="problems per compiled call (default batch.chunk_size, 64)")
+    b.add_argument("--method", choices=("admm", "admm-parallel"))
+    b.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value (repeatable)")
+    b.add_argument("--force", action="store_true", help="overwrite an existing batch")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
     v = sub.add_parser("view", help="serve the 3-D viewer of a run or batch directory")
     v.add_argument("run_dir")
     v.add_argument("--host", default="127.0.0.1")
@@ -113,6 +129,56 @@ def cmd_solve(args) -> int:
     return 0 if sol.converged else 1
 
 
+def cmd_batch(args) -> int:
+    """Exit 0 when every problem converged, 1 otherwise (still written), 2 on bad input (one
+    line; everything, every sampled problem included, is checked before compiling)."""
+    import jax
+
+    import jaxadmm
+    from jaxadmm import batch, io
+    from jaxadmm.cache import enable_compilation_cache
+
+    try:
+        config = jaxadmm.load_config(args.config, args.set)
+        if args.num is None or args.num < 1:
+            raise jaxadmm.ConfigError(f"--num: must be >= 1, got {args.num}")
+        if args.chunk is not None and args.chunk < 1:
+            raise jaxadmm.ConfigError(f"--chunk: must be >= 1, got {args.chunk}")
+        if args.seed is not None and args.seed < 0:
+            raise jaxadmm.ConfigError(f"--seed: must be >= 0, got {args.seed}")
+        method = args.method or config.solver["method"]
+        if method not in ("admm", "admm-parallel"):
+            raise jaxadmm.ConfigError(f"{config.source}: solver.method: batches solve with "
+                                      f"admm or admm-parallel, got {method!r}")
+        devices = batch.resolve_devices(args.devices)
+        # every sampled problem must be a valid config before anything is compiled
+        batch.problem_configs(config, batch.sample_formations(config, args.num, args.seed))
+        out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"{config.name}_batch"
+        batch.check_writable(out, args.force)
+    except (jaxadmm.ConfigError, io.OutputExistsError) as e:
+        return _error(str(e))
+    cache = enable_compilation_cache()
+    chunk = args.chunk or config.batch["chunk_size"]
+    print(f"jaxadmm batch: {config.name} ({config.problem['num_agents']} "
+          f"{config.problem['agent']}s, N = {config.problem['knots']}), {args.num} problems, "
+          f"method {method}, chunks of {batch.chunk_shape(args.num, chunk, len(devices))} on "
+          f"{len(devices)} device(s)", flush=True)
+    print(f"  compiling (persistent cache: {cache or 'off'}) and solving ...", flush=True)
+    result = batch.solve_batch(config, args.num, seed=args.seed, chunk_size=chunk,
+                               devices=devices, progress=not args.quiet, method=method)
+    if jax.process_index() == 0:
+        try:
+            batch.save_batch(result, out, force=args.force)
+        except (OSError, io.OutputExistsError) as e:
+            return _error(f"{out}: cannot write results: {e}")
+    print(f"  converged {result.num_converged}/{result.num_problems} "
+          f"({100 * result.success_rate:.1f} %); compile {result.compile_time_s:.2f} s, solve "
+          f"{result.solve_time_s:.2f} s ({result.problems_per_second:.2f} problems/s)"
+          f"\n  wrote {out}/ (batch.npz, batch_summary.json, batch_success.png, "
+          "batch_iterations.png)", flush=True)
+    return 0 if result.num_converged == result.num_problems else 1
+
+
 def cmd_view(args) -> int:
     from jaxadmm.viewer import view_command
 
@@ -128,6 +194,8 @@ def main(argv=None) -> int:
     try:
         if args.command == "solve":
             return cmd_solve(args)
+        if args.command == "batch":
+            return cmd_batch(args)
         return cmd_view(args)
     except KeyboardInterrupt:
         return _error("interrupted")

@@ -43,3 +43,11 @@ def test_ipopt_baseline_imports_or_skips():
     res = ipopt_joint.solve_joint("B", init="straight_line")
     assert res["success"]
     assert res["cost"] == pytest.approx(3.434193, rel=1e-5)
+
+
+def test_bench_batch_quick():
+    import bench_batch
+
+    rows = bench_batch.main(["--quick", "--config", str(ROOT / "configs" / "r19_3di_3d.toml")])
+    assert [r["size"] for r in rows] == [4]
+    assert all(r["problems_per_s"] > 0 and r["loop_problems_per_s"] > 0 for r in rows)

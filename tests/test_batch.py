@@ -1,0 +1,245 @@
+"""Batches (issue 5): the formation sampler, one compiled vmapped ADMM solve over a problem axis
+equal to single solves, chunking and padding, the `jaxadmm batch` command, sharding.
+
+Compiled shapes are kept to a minimum (3-D double integrators, 5 knots): one single-problem
+solve, chunks of 3 and of 4 problems in this process, and a chunk of 4 sharded over 4 CPU
+devices in a subprocess.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import jaxadmm
+from jaxadmm import batch, cli
+from jaxadmm.config import ConfigError
+from conftest import CONFIGS, ROOT
+
+DI3 = CONFIGS / "r19_3di_3d.toml"
+RANGES = ["batch.radius=[0.7, 1.1]", "batch.height=[1.0, 1.6]", "batch.azimuth_offset=[0, 1]",
+          "batch.goal_distance=[5, 10]", "batch.goal_heading=[-0.5, 0.5]",
+          "batch.load_mass=[0.5, 1.5]", "batch.agent_mass=[0.8, 1.2]"]
+SMALL = batch.TUNED + ["problem.knots=5", "solver.max_outer_iterations=20",
+                       "solver.inner_max_iterations=10", "solver.inner_first_max_iterations=30"]
+OVERRIDES = SMALL + RANGES
+NUM, SEED = 4, 1
+FIELDS = ("load_states", "load_controls", "agent_states", "agent_controls")
+
+
+def config(extra=()):
+    return jaxadmm.load_config(DI3, OVERRIDES + list(extra))
+
+
+# --- sampler and [batch] validation (nothing compiled) ---------------------------------------
+
+def test_sampler_ranges_and_reproducibility():
+    c = config()
+    s = batch.sample_formations(c, 200, seed=3)
+    for key, (lo, hi) in (("radius", (0.7, 1.1)), ("height", (1.0, 1.6)),
+                          ("azimuth_offset", (0, 1)), ("goal_distance", (5, 10)),
+                          ("goal_heading", (-0.5, 0.5)), ("load_mass", (0.5, 1.5)),
+                          ("agent_mass", (0.8, 1.2))):
+        v = s[key]
+        assert v.shape == (200,) and np.all((v >= lo) & (v <= hi)), key
+        assert np.ptp(v) > 0.5 * (hi - lo), key  # actually spread over the range
+    np.testing.assert_allclose(s["cable_length"], np.hypot(s["radius"], s["height"]))
+    disp = s["load_goal"] - s["load_start"]
+    np.testing.assert_allclose(np.hypot(disp[:, 0], disp[:, 1]), s["goal_distance"])
+    np.testing.assert_allclose(np.arctan2(disp[:, 1], disp[:, 0]), s["goal_heading"])
+    np.testing.assert_allclose(disp[:, 2], 0.0)
+    # the same seed gives the same problems; problem i does not depend on num
+    again = batch.sample_formations(c, 200, seed=3)
+    fewer = batch.sample_formations(c, 7, seed=3)
+    other = batch.sample_formations(c, 200, seed=4)
+    for k in s:
+        np.testing.assert_array_equal(s[k], again[k])
+        np.testing.assert_array_equal(s[k][:7], fewer[k])
+    assert not np.allclose(s["radius"], other["radius"])
+    # the seed defaults to batch.seed
+    np.testing.assert_array_equal(batch.sample_formations(config(["batch.seed=3"]), 5)["radius"],
+                                  s["radius"][:5])
+    # a parameter without a range keeps the config's value; a cable-length range sets heights
+    fixed = jaxadmm.load_config(DI3, SMALL + ["batch.cable_length=[2.0, 2.5]"])
+    f = batch.sample_formations(fixed, 50, seed=0)
+    np.testing.assert_array_equal(f["radius"], fixed.formation["radius"])
+    np.testing.assert_array_equal(f["load_mass"], fixed.load["mass"])
+    np.testing.assert_allclose(f["goal_distance"], 10.0)
+    np.testing.assert_allclose(np.hypot(f["radius"], f["height"]), f["cable_length"])
+    assert np.all((f["cable_length"] >= 2.0) & (f["cable_length"] <= 2.5))
+    # every sample is a valid config with the sampled numbers
+    cfgs = batch.problem_configs(c, batch.sample_formations(c, 3, seed=3))
+    assert cfgs[1].formation["radius"] == s["radius"][1]
+    assert cfgs[1].load["mass"] == s["load_mass"][1]
+    assert cfgs[1].formation["load_goal"] == s["load_goal"][1].tolist()
+
+
+@pytest.mark.parametrize("extra, field", [
+    (["batch.radius=[1.1, 0.7]"], "batch.radius"),
+    (["batch.load_mass=[1.0, 2.0, 3.0]"], "batch.load_mass"),
+    (["batch.load_mass=[0.0, 2.0]"], "batch.load_mass"),
+    (["batch.cable_length=[2.0, 3.0]"], "batch.cable_length"),          # and a height range
+    (["batch.radius=[0.2, 0.5]", "problem.agent=quadrotor", "agent.Q=0.01", "agent.R=1e-4",
+      "agent.Qf=1e3"], "batch.radius"),                                  # quadrotors collide
+    (["batch.chunk_size=0"], "batch.chunk_size"),
+    (["batch.bogus=1"], "batch.bogus"),
+])
+def test_bad_batch_sections(extra, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        config(extra)
+    with pytest.raises(ConfigError, match="cable_length"):
+        jaxadmm.load_config(DI3, SMALL + ["batch.radius=[0.5, 2.0]",
+                                          "batch.cable_length=[1.5, 3.0]"])
+
+
+# --- solves --------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def results():
+    """The same 4 problems in chunks of 3 (the second one padded) and in one chunk of 4."""
+    c = config()
+    return {3: batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False),
+            4: batch.solve_batch(c, NUM, seed=SEED, chunk_size=4, progress=False)}
+
+
+def test_batched_equals_single_solves(results):
+    r = results[3]
+    assert (r.chunk_size, r.devices, r.num_problems) == (3, 1, NUM)
+    outer = [s.outer_iterations for s in r.solutions]
+    # lanes stopped at different outer iterations: the finished ones were frozen
+    assert len(set(outer)) > 1, outer
+    arrays = r.arrays()
+    for i, cfg in enumerate(batch.problem_configs(r.config, r.samples)):
+        one = jaxadmm.solve(cfg)
+        got = r.solutions[i]
+        assert (got.status, got.outer_iterations) == (one.status, one.outer_iterations)
+        for k in FIELDS:
+            np.testing.assert_allclose(getattr(got, k), getattr(one, k), rtol=0, atol=1e-8)
+        for k, h in one.history.items():
+            np.testing.assert_allclose(got.history[k], h, rtol=0, atol=1e-8)
+        assert got.cost == pytest.approx(one.cost, abs=1e-8)
+        assert got.max_violation == pytest.approx(one.max_violation, abs=1e-8)
+        assert got.summary()["model"] == one.summary()["model"]
+        assert got.summary()["load_goal"] == pytest.approx(one.summary()["load_goal"])
+        # padded histories: NaN past each problem's last outer iteration
+        assert np.all(np.isnan(arrays["violation_history"][i, got.outer_iterations:]))
+        assert np.all(np.isfinite(arrays["violation_history"][i, :got.outer_iterations]))
+
+
+def test_chunks_and_padding_equal_one_chunk(results):
+    a, b = results[3].arrays(), results[4].arrays()
+    assert results[4].chunk_size == 4
+    assert set(a) == set(b)
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-8, err_msg=k)
+    # the chunk never exceeds the number of problems
+    assert batch.chunk_shape(3, 64, 1) == 3 and batch.chunk_shape(3, 64, 4) == 4
+    assert batch.chunk_shape(100, 64, 3) == 66
+
+
+SHARDED = """
+import sys, numpy as np, jax, jaxadmm
+from jaxadmm import batch
+assert len(jax.devices()) == 4, jax.devices()
+c = jaxadmm.load_config(sys.argv[1], sys.argv[3:])
+r = batch.solve_batch(c, {num}, seed={seed}, chunk_size=4, progress=False)
+assert (r.devices, r.chunk_size) == (4, 4)
+np.savez(sys.argv[2], **r.arrays())
+"""
+
+
+def test_sharded_equals_unsharded(results, tmp_path):
+    out = tmp_path / "sharded.npz"
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               JAX_PLATFORMS="cpu", JAXADMM_NO_CACHE="1")
+    proc = subprocess.run([sys.executable, "-c", SHARDED.format(num=NUM, seed=SEED), str(DI3),
+                           str(out)] + OVERRIDES, env=env, capture_output=True, text=True,
+                          timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ref = results[4].arrays()
+    with np.load(out) as z:
+        assert set(z.files) == set(ref)
+        for k in ref:
+            np.testing.assert_allclose(z[k], ref[k], rtol=0, atol=1e-8, err_msg=k)
+
+
+# --- command line --------------------------------------------------------------------------
+
+def cli_args(out, *extra):
+    sets = [a for o in OVERRIDES for a in ("--set", o)]
+    return ["batch", str(DI3), "--num", str(NUM), "--seed", str(SEED), "--chunk", "3",
+            "--out", str(out), "--quiet", *sets, *extra]
+
+
+def test_cli_batch_files_and_exit_codes(results, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("JAXADMM_NO_CACHE", "1")
+    out = tmp_path / "b"
+    rc = cli.main(cli_args(out))
+    r = results[3]
+    assert rc == (0 if r.num_converged == NUM else 1) == 1  # some hit the iteration cap
+    names = {p.name for p in out.iterdir()}
+    assert names == {"batch.npz", "batch_summary.json", "batch_success.png",
+                     "batch_iterations.png"}
+    summary = json.loads((out / "batch_summary.json").read_text())
+    assert summary["num_problems"] == NUM and summary["chunk_size"] == 3
+    assert summary["devices"] == 1
+    assert summary["success_rate"] == pytest.approx(r.success_rate)
+    for key in ("solve_time_s", "compile_time_s", "problems_per_second", "num_converged"):
+        assert key in summary
+    p = summary["problems"]
+    assert len(p) == NUM
+    for i, entry in enumerate(p):
+        for key in ("status", "converged", "outer_iterations", "cost", "max_violation",
+                    "max_cable_length_error_m", "model", "load_start", "load_goal"):
+            assert key in entry
+        assert entry["outer_iterations"] == r.solutions[i].outer_iterations
+        assert entry["model"]["load_mass"] == pytest.approx(r.samples["load_mass"][i])
+        assert entry["model"]["cable_length"] == pytest.approx(
+            [r.samples["cable_length"][i]] * 3)
+    with np.load(out / "batch.npz") as z:
+        assert z["agent_states"].shape == (NUM, 3, 5, 6)
+        assert z["t"].shape == (NUM, 5)
+        assert z["radius"].shape == (NUM,)
+        np.testing.assert_allclose(z["agent_states"], r.arrays()["agent_states"], atol=1e-8)
+    from jaxadmm.viewer import load_batch
+
+    runs = load_batch(out)
+    assert len(runs) == NUM and runs[2].num_agents == 3
+    # an existing batch is refused without --force (nothing touched), replaced with it
+    before = (out / "batch.npz").stat().st_mtime_ns
+    capsys.readouterr()
+    assert cli.main(cli_args(out)) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "--force" in err
+    assert (out / "batch.npz").stat().st_mtime_ns == before
+    # loose tolerances (numbers only: the same compiled shape): every problem converges
+    loose = ["--set", "solver.constraint_tolerance=1e3", "--set", "solver.dual_tolerance=1e6",
+             "--force"]
+    assert cli.main(cli_args(out, *loose)) == 0
+    assert json.loads((out / "batch_summary.json").read_text())["success_rate"] == 1.0
+
+
+@pytest.mark.parametrize("extra", [
+    ["--num", "0"],
+    ["--chunk", "0"],
+    ["--devices", "9"],
+    ["--method", "joint"],
+    ["--set", "batch.radius=[2, 1]"],
+    ["--set", "solver.method=joint"],
+    ["--set", "batch.goal_heading=[0, 1]", "--set", "batch.bogus=2"],
+    ["--num", "many"],
+])
+def test_cli_batch_bad_input(tmp_path, capsys, extra, monkeypatch):
+    monkeypatch.setattr(batch, "solve_batch", lambda *a, **k: pytest.fail("solved"))
+    out = tmp_path / "bad"
+    rc = cli.main(cli_args(out, *extra))
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and err.startswith("jaxadmm: error: "), err
+    assert "Traceback" not in err
+    assert not out.exists()
