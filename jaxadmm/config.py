@@ -15,7 +15,7 @@ import re
 import tomllib
 from importlib import resources
 from types import MappingProxyType
-from typing import Any, Callable
+from typing import Any
 
 from jaxadmm.integrators import INTEGRATORS
 from jaxadmm.models import CABLE_MODELS
