@@ -14,10 +14,10 @@ only (host-side problem building excluded, in both).
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import jax
+from benchtools import dump_rows
 import numpy as np
 
 import jaxadmm
@@ -116,9 +116,7 @@ def main(argv=None):
               f"{r['mean_outer']:>9.1f}/{r['max_outer']:<4} {r['loop_problems_per_s']:>9.2f} "
               f"{r['loop_success']:>9.2f} {r['ratio']:>6.2f} {r['same_status']:>11.2f} "
               f"{r['max_state_diff']:>13.1e}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
+    dump_rows(args.json, rows)
     return rows
 
 

@@ -11,11 +11,10 @@ in the same run, is the single-quadrotor solve called b times in a Python loop.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import jax
-from benchtools import median_time
+from benchtools import dump_rows, median_time
 import jax.numpy as jnp
 import numpy as np
 
@@ -85,9 +84,7 @@ def main(argv=None):
               f"{r['per_iteration_ms']:>8.3f} {r['per_problem_iteration_ms']:>12.4f} "
               f"{r.get('loop_per_problem_iteration_ms', float('nan')):>17.4f} "
               f"{r.get('speedup_vs_loop', float('nan')):>7.2f}", flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
+    dump_rows(args.json, rows)
     return rows
 
 

@@ -18,3 +18,12 @@ def median_time(fn, repeats):
         out = jax.block_until_ready(fn())
         ts.append(time.perf_counter() - t0)
     return statistics.median(ts), out
+
+
+def dump_rows(path, rows):
+    """Write benchmark rows as JSON when a path is given (the scripts' --json option)."""
+    if path:
+        import json
+
+        with open(path, "w") as f:
+            json.dump(rows, f, indent=2)
