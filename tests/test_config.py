@@ -550,3 +550,9 @@ def test_override_parser_never_crashes(text):
         assert str(e).startswith("--set: --set ") and "\n" not in str(e)
     else:
         assert section and key
+
+
+def test_builtin_default_is_the_shipped_3quad_config():
+    from jaxadmm.config import builtin_path
+
+    assert builtin_path().read_text() == (ROOT / "configs" / "r19_3quad.toml").read_text()
