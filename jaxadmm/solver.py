@@ -156,6 +156,7 @@ def solve(config: Config, method: str | None = None, progress: bool = False) -> 
                           f"{', '.join(METHODS)}; got {method!r}")
     team, data, guess = tm.from_config(config)
     N = config.problem["knots"]
+    iterates = None
     if method == "joint":
         s = config.solver
         static = dict(max_outer_iterations=s["max_outer_iterations"],
@@ -164,12 +165,7 @@ def solve(config: Config, method: str | None = None, progress: bool = False) -> 
         compiled, t_compile = _timed_compile(joint.solve, team, data, guess.UL, guess.UA,
                                              settings, **static)
         (sol, XL, UL, XA, UA), t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
-        K = int(sol.outer_iterations)
         hist = {"max_violation": sol.violation_history, "cost": sol.cost_history}
-        violation = float(sol.max_violation)
-        iterates = None
-        status = int(sol.status)
-        outer = K
     else:
         settings = admm_settings(config)
         static = admm_static(config, method, progress)
@@ -177,24 +173,20 @@ def solve(config: Config, method: str | None = None, progress: bool = False) -> 
                                              **static)
         sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
         XL, UL, XA, UA = sol.XL, sol.UL, sol.XA, sol.UA
-        K = int(sol.outer_iterations)
         hist = sol.history._asdict()
-        violation = float(sol.max_violation)
-        iterates = None
         if sol.iterates is not None:
+            K = int(sol.outer_iterations)
             iterates = (np.asarray(sol.iterates[0][:K]), np.asarray(sol.iterates[1][:K]))
-        status = int(sol.status)
-        outer = K
+    outer, status, violation = int(sol.outer_iterations), int(sol.status), float(sol.max_violation)
     cost = float(tm.team_cost(team, data, XL, UL, XA, UA))
     length_err = float(np.max(tm.cable_length_error(team, data, XL, XA)))
     # the exported arrays: the load's controls are the forces ON the load, the agents' cable
     # inputs the forces ON the agents (or tensions); nothing is post-processed
-    history = {k: np.asarray(v)[:K] for k, v in hist.items()}
+    history = {k: np.asarray(v)[:outer] for k, v in hist.items()}
     return Solution(
         method=method, status=Status(status).label, status_code=status,
         converged=status == Status.CONVERGED and np.isfinite(violation), outer_iterations=outer,
-        cost=cost,
-        max_violation=violation, max_cable_length_error_m=length_err,
+        cost=cost, max_violation=violation, max_cable_length_error_m=length_err,
         solve_time_s=t_solve, compile_time_s=t_compile,
         t=np.arange(N) * config.dt, load_states=np.asarray(XL), load_controls=np.asarray(UL),
         agent_states=np.asarray(XA), agent_controls=np.asarray(UA), history=history,
