@@ -79,7 +79,6 @@ import numpy as np
 from jaxadmm import admm, io, solver
 from jaxadmm import team as tm
 from jaxadmm.config import BATCH_RANGES, Config, ConfigError, from_dict
-from jaxadmm.status import Status
 
 # the ADMM schedule of the batch experiments (overrides; the shipped configs keep R19's)
 TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3", "solver.penalty_max=1e4",
@@ -379,7 +378,6 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
 
         bar = tqdm(total=num, desc="batch", unit="problem", leave=True)
 
-    dtype_N = configs[0].problem["knots"]
     results: list = [None] * num
     t_solve = 0.0
     try:
@@ -392,8 +390,9 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
             dt = time.perf_counter() - t1
             t_solve += dt
             for j, i in enumerate(idx):
-                results[i] = _solution(configs[i], method, out, j, dt / len(idx), t_compile,
-                                       dtype_N)
+                lane = jax.tree.map(lambda a, j=j: a[j], out)
+                results[i] = solver.admm_solution(configs[i], method, lane, dt / len(idx),
+                                                  t_compile)
             if bar is not None:
                 bar.update(len(idx))
     finally:
@@ -402,28 +401,6 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
     return BatchResult(config=config, method=method, seed=int(seed), samples=samples,
                        solutions=results, compile_time_s=t_compile, solve_time_s=t_solve,
                        build_time_s=t_build, chunk_size=C, devices=len(devs))
-
-
-def _solution(config: Config, method: str, out: admm.Solution, j: int, t_solve: float,
-              t_compile: float, N: int) -> solver.Solution:
-    """Lane j of a chunk's output as a `solver.Solution` (as `jaxadmm.solve` returns it)."""
-    K = int(out.outer_iterations[j])
-    status = int(out.status[j])
-    violation = float(out.max_violation[j])
-    history = {k: np.asarray(v[j])[:K] for k, v in out.history._asdict().items()}
-    iterates = None
-    if out.iterates is not None:
-        iterates = (np.asarray(out.iterates[0][j][:K]), np.asarray(out.iterates[1][j][:K]))
-    return solver.Solution(
-        method=method, status=Status(status).label, status_code=status,
-        converged=status == Status.CONVERGED and bool(np.isfinite(violation)),
-        outer_iterations=K, cost=float(out.cost[j]), max_violation=violation,
-        max_cable_length_error_m=float(out.cable_length_error[j]),
-        solve_time_s=t_solve, compile_time_s=t_compile,
-        t=np.arange(N) * config.dt, load_states=np.asarray(out.XL[j]),
-        load_controls=np.asarray(out.UL[j]), agent_states=np.asarray(out.XA[j]),
-        agent_controls=np.asarray(out.UA[j]), history=history, config=config,
-        iterates=iterates)
 
 
 # --- files ---------------------------------------------------------------------------------

@@ -155,40 +155,52 @@ def solve(config: Config, method: str | None = None, progress: bool = False) -> 
         raise ConfigError(f"{config.source}: solver.method: must be one of "
                           f"{', '.join(METHODS)}; got {method!r}")
     team, data, guess = tm.from_config(config)
-    N = config.problem["knots"]
-    iterates = None
-    if method == "joint":
-        s = config.solver
-        static = dict(max_outer_iterations=s["max_outer_iterations"],
-                      inner_max_iterations=s["joint_inner_max_iterations"])
-        settings = joint_settings(config)
-        compiled, t_compile = _timed_compile(joint.solve, team, data, guess.UL, guess.UA,
-                                             settings, **static)
-        (sol, XL, UL, XA, UA), t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
-        hist = {"max_violation": sol.violation_history, "cost": sol.cost_history}
-    else:
+    if method != "joint":
         settings = admm_settings(config)
         static = admm_static(config, method, progress)
         compiled, t_compile = _timed_compile(admm.solve, team, data, guess.UL, guess.UA, settings,
                                              **static)
         sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
-        XL, UL, XA, UA = sol.XL, sol.UL, sol.XA, sol.UA
-        hist = sol.history._asdict()
-        if sol.iterates is not None:
-            K = int(sol.outer_iterations)
-            iterates = (np.asarray(sol.iterates[0][:K]), np.asarray(sol.iterates[1][:K]))
-    outer, status, violation = int(sol.outer_iterations), int(sol.status), float(sol.max_violation)
-    cost = float(tm.team_cost(team, data, XL, UL, XA, UA))
-    length_err = float(np.max(tm.cable_length_error(team, data, XL, XA)))
+        return admm_solution(config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile)
+    s = config.solver
+    static = dict(max_outer_iterations=s["max_outer_iterations"],
+                  inner_max_iterations=s["joint_inner_max_iterations"])
+    settings = joint_settings(config)
+    compiled, t_compile = _timed_compile(joint.solve, team, data, guess.UL, guess.UA, settings,
+                                         **static)
+    (sol, XL, UL, XA, UA), t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
+    outer = int(sol.outer_iterations)
+    return _solution(
+        config, method, int(sol.status), outer, float(tm.team_cost(team, data, XL, UL, XA, UA)),
+        float(sol.max_violation), float(np.max(tm.cable_length_error(team, data, XL, XA))),
+        t_solve, t_compile, XL, UL, XA, UA,
+        {"max_violation": sol.violation_history[:outer], "cost": sol.cost_history[:outer]})
+
+
+def admm_solution(config: Config, method: str, sol: admm.Solution, t_solve: float,
+                  t_compile: float) -> Solution:
+    """A `Solution` from one (unbatched) `admm.Solution` (also a lane of a batched one)."""
+    K = int(sol.outer_iterations)
+    iterates = None
+    if sol.iterates is not None:
+        iterates = (np.asarray(sol.iterates[0][:K]), np.asarray(sol.iterates[1][:K]))
+    history = {k: np.asarray(v)[:K] for k, v in sol.history._asdict().items()}
+    return _solution(config, method, int(sol.status), K, float(sol.cost),
+                     float(sol.max_violation), float(sol.cable_length_error), t_solve, t_compile,
+                     sol.XL, sol.UL, sol.XA, sol.UA, history, iterates)
+
+
+def _solution(config, method, status, outer, cost, violation, length_error, t_solve, t_compile,
+              XL, UL, XA, UA, history, iterates=None) -> Solution:
     # the exported arrays: the load's controls are the forces ON the load, the agents' cable
     # inputs the forces ON the agents (or tensions); nothing is post-processed
-    history = {k: np.asarray(v)[:outer] for k, v in hist.items()}
     return Solution(
         method=method, status=Status(status).label, status_code=status,
-        converged=status == Status.CONVERGED and np.isfinite(violation), outer_iterations=outer,
-        cost=cost, max_violation=violation, max_cable_length_error_m=length_err,
-        solve_time_s=t_solve, compile_time_s=t_compile,
-        t=np.arange(N) * config.dt, load_states=np.asarray(XL), load_controls=np.asarray(UL),
-        agent_states=np.asarray(XA), agent_controls=np.asarray(UA), history=history,
+        converged=status == Status.CONVERGED and bool(np.isfinite(violation)),
+        outer_iterations=outer, cost=cost, max_violation=violation,
+        max_cable_length_error_m=length_error, solve_time_s=t_solve, compile_time_s=t_compile,
+        t=np.arange(config.problem["knots"]) * config.dt, load_states=np.asarray(XL),
+        load_controls=np.asarray(UL), agent_states=np.asarray(XA),
+        agent_controls=np.asarray(UA), history={k: np.asarray(v) for k, v in history.items()},
         config=config, iterates=iterates,
     )
