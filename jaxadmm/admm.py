@@ -28,53 +28,143 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxadmm import constraints as cons
-from jaxadmm import ilqr, integrators
+from jaxadmm import environment as envm
+from jaxadmm import auglag, ilqr, integrators
 from jaxadmm import team as tm
 from jaxadmm.body_problem import BodyData
 from jaxadmm.status import Status
 
 
 class Duals(NamedTuple):
-    """Multipliers (or penalties) of the team's constraints.
+    """Multipliers (or penalties, or values) of the team's constraints.
 
-    stage: (b, N-1, nc) coupling at stage knots, terminal: (b, 1) terminal distance,
-    goal_load: (nxL,) or (0,), goal_agents: (b, nx) or (b, 0) local terminal goals.
+    Equalities: stage: (b, N-1, nc) coupling at stage knots, terminal: (b, 1) terminal
+    distance, goal_load: (nxL,) or (0,), goal_agents: (b, nx) or (b, 0) terminal goals,
+    copies: (b, N-1, 2d) or (b, N-1, 0) the position copies of the tension model (below).
+    Inequalities h ≤ 0 (`environment.py`): agents_ineq: (b, N-1, na), agents_ineq_N: (b, naN),
+    load_ineq: (N-1, nl), load_ineq_N: (nlN,) (width 0 without limits).
     """
 
     stage: jax.Array
     terminal: jax.Array
     goal_load: jax.Array
     goal_agents: jax.Array
+    copies: jax.Array
+    agents_ineq: jax.Array
+    agents_ineq_N: jax.Array
+    load_ineq: jax.Array
+    load_ineq_N: jax.Array
+
+
+EQUALITIES = ("stage", "terminal", "goal_load", "goal_agents", "copies")
+
+
+# --- position copies (tension model) -------------------------------------------------------
+# In the tension model a body's dynamics depend on the other cable end's position. Solving
+# each body with the others' positions as fixed inputs would find a Nash point of the bodies,
+# not an optimum of the team: no body would account for how its motion changes the others'
+# dynamics. So with team.position_copies each body gets copies of the positions its dynamics need as extra
+# controls, w_A,i ≈ r_L (agent i) and w_L,i ≈ r_i (load), and the copies are coupling
+# constraints with their own multipliers: w_A,i,k − r_L,k = 0, w_L,i,k − r_i,k = 0. At an ADMM
+# fixed point these hold and the multipliers carry the missing cross-sensitivities.
+
+def copy_width(team: tm.Team) -> int:
+    """Copy entries appended to each agent's control (d with team.position_copies in the
+    tension model, else 0)."""
+    return team.dim if (team.cable_model == "tension" and team.position_copies) else 0
+
+
+def extend_controls(team: tm.Team, UL, UA, XL, XA):
+    """Model controls -> ADMM controls with the copies set to the current positions.
+    -> UL_ext: (N-1, nuL + b·w), UA_ext: (b, N-1, nu + w)."""
+    if not copy_width(team):
+        return UL, UA
+    d, n = team.dim, UL.shape[0]
+    copies_load = jnp.transpose(XA[:, :n, :d], (1, 0, 2)).reshape(n, -1)
+    copies_agents = jnp.broadcast_to(XL[None, :n, :d], (team.num_agents, n, d))
+    return (jnp.concatenate([UL, copies_load], 1), jnp.concatenate([UA, copies_agents], 2))
+
+
+def model_controls(team: tm.Team, UL, UA):
+    """ADMM controls -> the bodies' own controls (copies dropped)."""
+    return UL[..., : team.load.nu], UA[..., : team.agent.nu]
+
+
+def copy_rows(team: tm.Team, i, x_agent, u_agent, x_load, u_load):
+    """[w_A,i − r_L; w_L,i − r_i] of agent i at one stage knot (extended controls). -> (2w,)."""
+    w = copy_width(team)
+    if not w:
+        return jnp.zeros((0,), x_agent.dtype)
+    nuL, nu, d = team.load.nu, team.agent.nu, team.dim
+    w_load = jax.lax.dynamic_slice_in_dim(u_load, nuL + i * d, d)
+    return jnp.concatenate([u_agent[nu:] - x_load[:d], w_load - x_agent[:d]])
+INEQUALITIES = ("agents_ineq", "agents_ineq_N", "load_ineq", "load_ineq_N")
 
 
 def constraint_values(team: tm.Team, data: tm.TeamData, XL, UL, XA, UA) -> Duals:
-    """Every constraint value of the team in the Duals layout."""
+    """Every constraint value of the team in the Duals layout (controls with or without the
+    copies; without them the copy rows are zero)."""
+    if copy_width(team) and UA.shape[-1] > team.agent.nu:
+        copies = jax.vmap(lambda i, X, U: jax.vmap(
+            lambda x, u, xl, ul: copy_rows(team, i, x, u, xl, ul))(X[:-1], U, XL[:-1], UL))(
+            jnp.arange(team.num_agents), XA, UA)
+    else:
+        copies = jnp.zeros(UA.shape[:2] + (0,), XL.dtype)
+    UL, UA = model_controls(team, UL, UA)
     stage, terminal = tm.all_coupling(team, data, XL, UL, XA, UA)
+    gl = XL[-1] - data.load.cost.x_ref[-1] if team.load_has_goal else jnp.zeros((0,), XL.dtype)
     if team.terminal_goal:
-        gl = XL[-1] - data.load.cost.x_ref[-1]
         ga = XA[:, -1] - data.agents.cost.x_ref[:, -1]
     else:
-        gl = jnp.zeros((0,), XL.dtype)
         ga = jnp.zeros((team.num_agents, 0), XL.dtype)
-    return Duals(stage, terminal, gl, ga)
+    ha, haN = tm.all_agent_local(team, data, XA, UA)
+    hl, hlN = tm.load_local(team, data.env, XL, UL)
+    return Duals(stage, terminal, gl, ga, copies, ha, haN, hl, hlN)
 
 
 def max_abs(d: Duals):
     return jnp.max(jnp.stack([jnp.max(jnp.abs(a), initial=0.0) for a in d]))
 
 
+def max_violation(c: Duals):
+    """max |c| over the equalities and max(h, 0) over the inequalities. -> ()."""
+    eq = [cons.violation_eq(getattr(c, f)) for f in EQUALITIES]
+    ineq = [cons.violation_ineq(getattr(c, f)) for f in INEQUALITIES]
+    return jnp.max(jnp.stack(eq + ineq))
+
+
+def update_multipliers(lam: Duals, mu: Duals, c: Duals, lambda_max) -> Duals:
+    """λ ← clip(λ + μc, ±λ_max) (equalities), clip(λ + μh, 0, λ_max) (inequalities)."""
+    out = {f: cons.update_eq(getattr(lam, f), getattr(mu, f), getattr(c, f), lambda_max)
+           for f in EQUALITIES}
+    out.update({f: cons.update_ineq(getattr(lam, f), getattr(mu, f), getattr(c, f), lambda_max)
+                for f in INEQUALITIES})
+    return Duals(**out)
+
+
+def dual_residual(mu: Duals, c: Duals, c_half: Duals):
+    """max |μ∘(c − c_half)| over the coupling (equality) constraints. -> ()."""
+    return jnp.max(jnp.stack([jnp.max(jnp.abs(getattr(mu, f) * (getattr(c, f) -
+                                                                  getattr(c_half, f))),
+                                      initial=0.0) for f in EQUALITIES]))
+
+
 # --- subproblems --------------------------------------------------------------------------
 
 class AgentData(NamedTuple):
     """One agent's subproblem. body: its BodyData; index: (); length: (); XL: (N, nxL),
-    UL: (N-1, nuL) the load's latest trajectory; lam, mu: its slice of the Duals
-    (stage (N-1, nc), terminal (1,), goal (nx,) or (0,))."""
+    UL: (N-1, nuL) the load's latest trajectory; others: (b, N, d) every agent's positions of
+    the previous outer iteration (separation); env: the Environment; lam, mu: its slice of
+    the Duals (stage (N-1, nc), terminal (1,), goal (nx,) or (0,), ineq (N-1, na),
+    ineq_N (naN,), copies (N-1, 2w)). Controls are the ADMM controls (with copies)."""
 
     body: BodyData
     index: jax.Array
     length: jax.Array
     XL: jax.Array
     UL: jax.Array
+    others: jax.Array
+    env: Any
     lam: tuple
     mu: tuple
 
@@ -85,24 +175,38 @@ class AgentSubproblem:
 
     team: tm.Team
 
-    def dynamics(self, d: AgentData, k, x, u):
+    def dynamics(self, d: AgentData, k, x, v):
         t = self.team
-        w = tm.agent_exogenous(t, d.XL[k])
+        # w: the load position, the agent's own copy of it or the load's latest trajectory
+        u = v[: t.agent.nu]
+        w = v[t.agent.nu:] if copy_width(t) else tm.agent_exogenous(t, d.XL[k])
         return integrators.discrete_step(t.agent, t.integrator, d.body.params, x, u, w, d.body.dt)
 
-    def stage_residual(self, d: AgentData, k, x, u):
+    def stage_residual(self, d: AgentData, k, x, v):
         t = self.team
-        c = tm.stage_coupling(t, d.length, d.index, x, u, d.XL[k], d.UL[k])
-        return jnp.concatenate([t.agent_problem.stage_residual(d.body, k, x, u),
-                                cons.eq_residual(c, d.lam[0][k], d.mu[0][k])])
+        u = v[: t.agent.nu]
+        c = tm.stage_coupling(t, d.length, d.index, x, u, d.XL[k], d.UL[k, : t.load.nu])
+        parts = [t.agent_problem.stage_residual(d.body, k, x, u),
+                 cons.eq_residual(c, d.lam[0][k], d.mu[0][k])]
+        if copy_width(t):
+            cp = copy_rows(t, d.index, x, v, d.XL[k], d.UL[k])
+            parts.append(cons.eq_residual(cp, d.lam[5][k], d.mu[5][k]))
+        if t.limits.any:
+            h = envm.agent_stage(t.limits, d.env, t.agent, k, x, u, d.index, d.others[:, k])
+            parts.append(cons.ineq_residual(h, d.lam[3][k], d.mu[3][k]))
+        return jnp.concatenate(parts)
 
     def terminal_residual(self, d: AgentData, x):
         t = self.team
         c = tm.terminal_coupling(t, d.length, x, d.XL[-1])
         goal = x - d.body.cost.x_ref[-1] if t.terminal_goal else jnp.zeros((0,), x.dtype)
-        return jnp.concatenate([t.agent_problem.terminal_residual(d.body, x),
-                                cons.eq_residual(c, d.lam[1], d.mu[1]),
-                                cons.eq_residual(goal, d.lam[2], d.mu[2])])
+        parts = [t.agent_problem.terminal_residual(d.body, x),
+                 cons.eq_residual(c, d.lam[1], d.mu[1]),
+                 cons.eq_residual(goal, d.lam[2], d.mu[2])]
+        if t.limits.any:
+            h = envm.agent_terminal(t.limits, d.env, t.agent, x, d.index, d.others[:, -1])
+            parts.append(cons.ineq_residual(h, d.lam[4], d.mu[4]))
+        return jnp.concatenate(parts)
 
     def objective_constant(self, d: AgentData):
         return sum(cons.residual_constant(l, m) for l, m in zip(d.lam, d.mu))
@@ -110,12 +214,13 @@ class AgentSubproblem:
 
 class LoadData(NamedTuple):
     """The load's subproblem. body: its BodyData; lengths: (b,); XA: (b, N, nx),
-    UA: (b, N-1, nu) the agents' latest trajectories; lam, mu: Duals."""
+    UA: (b, N-1, nu) the agents' latest trajectories; env: the Environment; lam, mu: Duals."""
 
     body: BodyData
     lengths: jax.Array
     XA: jax.Array
     UA: jax.Array
+    env: Any
     lam: Duals
     mu: Duals
 
@@ -126,32 +231,121 @@ class LoadSubproblem:
 
     team: tm.Team
 
-    def dynamics(self, d: LoadData, k, x, u):
+    def dynamics(self, d: LoadData, k, x, v):
         t = self.team
-        w = tm.load_exogenous(t, d.XA[:, k])
+        # w: the agents' positions, the load's copies of them or their latest trajectories
+        u = v[: t.load.nu]
+        w = v[t.load.nu:] if copy_width(t) else tm.load_exogenous(t, d.XA[:, k])
         return integrators.discrete_step(t.load, t.integrator, d.body.params, x, u, w, d.body.dt)
 
-    def stage_residual(self, d: LoadData, k, x, u):
+    def stage_residual(self, d: LoadData, k, x, v):
         t = self.team
+        u = v[: t.load.nu]
         idx = jnp.arange(t.num_agents)
         c = jax.vmap(lambda i, ell, xa, ua: tm.stage_coupling(t, ell, i, xa, ua, x, u))(
-            idx, d.lengths, d.XA[:, k], d.UA[:, k])
+            idx, d.lengths, d.XA[:, k], d.UA[:, k, : t.agent.nu])
         al = cons.eq_residual(c, d.lam.stage[:, k], d.mu.stage[:, k])
-        return jnp.concatenate([t.load_problem.stage_residual(d.body, k, x, u), al.reshape(-1)])
+        parts = [t.load_problem.stage_residual(d.body, k, x, u), al.reshape(-1)]
+        if copy_width(t):
+            cp = jax.vmap(lambda i, xa, ua: copy_rows(t, i, xa, ua, x, v))(
+                idx, d.XA[:, k], d.UA[:, k])
+            parts.append(cons.eq_residual(cp, d.lam.copies[:, k], d.mu.copies[:, k]).reshape(-1))
+        if t.limits.any:
+            h = envm.load_stage(t.limits, d.env, t.load, k, x, u)
+            parts.append(cons.ineq_residual(h, d.lam.load_ineq[k], d.mu.load_ineq[k]))
+        return jnp.concatenate(parts)
 
     def terminal_residual(self, d: LoadData, x):
         t = self.team
         c = jax.vmap(lambda ell, xa: tm.terminal_coupling(t, ell, xa, x))(d.lengths, d.XA[:, -1])
-        goal = x - d.body.cost.x_ref[-1] if t.terminal_goal else jnp.zeros((0,), x.dtype)
-        return jnp.concatenate([t.load_problem.terminal_residual(d.body, x),
-                                cons.eq_residual(c, d.lam.terminal, d.mu.terminal).reshape(-1),
-                                cons.eq_residual(goal, d.lam.goal_load, d.mu.goal_load)])
+        goal = x - d.body.cost.x_ref[-1] if t.load_has_goal else jnp.zeros((0,), x.dtype)
+        parts = [t.load_problem.terminal_residual(d.body, x),
+                 cons.eq_residual(c, d.lam.terminal, d.mu.terminal).reshape(-1),
+                 cons.eq_residual(goal, d.lam.goal_load, d.mu.goal_load)]
+        if t.limits.any:
+            h = envm.load_terminal(t.limits, d.env, t.load, x)
+            parts.append(cons.ineq_residual(h, d.lam.load_ineq_N, d.mu.load_ineq_N))
+        return jnp.concatenate(parts)
 
     def objective_constant(self, d: LoadData):
         lam, mu = d.lam, d.mu
-        return (cons.residual_constant(lam.stage, mu.stage)
-                + cons.residual_constant(lam.terminal, mu.terminal)
-                + cons.residual_constant(lam.goal_load, mu.goal_load))
+        return sum(cons.residual_constant(getattr(lam, f), getattr(mu, f))
+                   for f in ("stage", "terminal", "goal_load", "copies", "load_ineq",
+                             "load_ineq_N"))
+
+
+# --- load presolve (RAL20) ----------------------------------------------------------------
+
+class LoadAloneData(NamedTuple):
+    """body: the load's BodyData; offsets: (b, d) agent minus load positions of the formation;
+    env: the Environment."""
+
+    body: BodyData
+    offsets: jax.Array
+    env: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadAlone:
+    """The load on its own, its agents carried rigidly in the formation (the cable directions
+    constant): min J_L s.t. its goal and local constraints (an `auglag` problem). Its solution
+    is a fast, physically sensible first trajectory for the whole team."""
+
+    team: tm.Team
+
+    def dynamics(self, d: LoadAloneData, k, x, u):
+        t = self.team
+        ends = x[None, : t.dim] + d.offsets
+        w = ends.reshape(-1) if t.cable_model == "tension" else jnp.zeros((0,), x.dtype)
+        return integrators.discrete_step(t.load, t.integrator, d.body.params, x, u, w, d.body.dt)
+
+    def stage_residual(self, d: LoadAloneData, k, x, u):
+        return self.team.load_problem.stage_residual(d.body, k, x, u)
+
+    def terminal_residual(self, d: LoadAloneData, x):
+        return self.team.load_problem.terminal_residual(d.body, x)
+
+    def stage_eq(self, d, k, x, u):
+        return jnp.zeros((0,), x.dtype)
+
+    def stage_ineq(self, d: LoadAloneData, k, x, u):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), x.dtype)
+        return envm.load_stage(t.limits, d.env, t.load, k, x, u)
+
+    def terminal_eq(self, d: LoadAloneData, x):
+        if not self.team.load_has_goal:
+            return jnp.zeros((0,), x.dtype)
+        return x - d.body.cost.x_ref[-1]
+
+    def terminal_ineq(self, d: LoadAloneData, x):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), x.dtype)
+        return envm.load_terminal(t.limits, d.env, t.load, x)
+
+
+def presolve_load(team: tm.Team, data: tm.TeamData, UL0, UA0, max_outer_iterations: int = 10):
+    """Initial trajectories for ADMM: the load solved alone (`LoadAlone`), the agents placed
+    around it in the formation (positions and velocities of the load plus their offsets), their
+    cable inputs set to the load's (tension model). -> (XL, XA), UL, UA."""
+    offsets = data.x0_agents[:, : team.dim] - data.x0_load[None, : team.dim]
+    pre = auglag.solve(LoadAlone(team), LoadAloneData(data.load, offsets, data.env),
+                       data.x0_load, UL0, auglag.Settings(constraint_tolerance=1e-6),
+                       max_outer_iterations, 100)
+    d, nu_act = team.dim, team.agent.n_act
+    v0 = 7 if team.agent.nx == 13 else d
+    XA = jnp.broadcast_to(data.x0_agents[:, None], (team.num_agents,) + (pre.X.shape[0],
+                                                                       team.agent.nx))
+    XA = XA.at[:, :, :d].set(pre.X[None, :, :d] + offsets[:, None])
+    XA = XA.at[:, :, v0:v0 + d].set(jnp.broadcast_to(pre.X[None, :, d:2 * d], XA[..., :d].shape))
+    if team.cable_model == "tension":
+        UA = UA0.at[:, :, nu_act].set(pre.U.T)
+    else:
+        forces = pre.U.reshape(pre.U.shape[0], team.num_agents, d)
+        UA = UA0.at[:, :, nu_act:].set(-jnp.transpose(forces, (1, 0, 2)))
+    return (pre.X, XA), pre.U, UA
 
 
 # --- the outer loop ------------------------------------------------------------------------
@@ -245,40 +439,54 @@ def _emit(*args):
         _progress_hook(*args)
 
 
-def _agent_data(data: tm.TeamData, XL, UL, lam: Duals, mu: Duals) -> AgentData:
+def _agent_data(team: tm.Team, data: tm.TeamData, XL, UL, XA, lam: Duals,
+                mu: Duals) -> AgentData:
+    """Every agent's subproblem data (leading axis b; the env and others shared)."""
     b = data.cable_length.shape[0]
-    return AgentData(data.agents, jnp.arange(b), data.cable_length,
-                     jnp.broadcast_to(XL, (b,) + XL.shape), jnp.broadcast_to(UL, (b,) + UL.shape),
-                     (lam.stage, lam.terminal, lam.goal_agents),
-                     (mu.stage, mu.terminal, mu.goal_agents))
+    fields = ("stage", "terminal", "goal_agents", "agents_ineq", "agents_ineq_N", "copies")
+    bcast = lambda a: jnp.broadcast_to(a, (b,) + a.shape)
+    return AgentData(data.agents, jnp.arange(b), data.cable_length, bcast(XL), bcast(UL),
+                     bcast(XA[:, :, : team.dim]), jax.tree.map(bcast, data.env),
+                     tuple(getattr(lam, f) for f in fields),
+                     tuple(getattr(mu, f) for f in fields))
 
 
-def solve_agents(team, data, XL, UL, lam, mu, UA, settings, cap, inner_max_iterations):
-    """All agent subproblems as one vmapped iLQR call. -> ilqr.Solution with a leading b."""
+def solve_agents(team, data, XL, UL, XA, lam, mu, UA, settings, cap, inner_max_iterations):
+    """All agent subproblems as one vmapped iLQR call (XA: the agents' previous trajectories,
+    seen by the separation constraints). -> ilqr.Solution with a leading b."""
     problem = AgentSubproblem(team)
 
     def one(d, x0, U0):
         return ilqr.solve(problem, d, x0, U0, settings.inner, inner_max_iterations, cap)
 
-    return jax.vmap(one)(_agent_data(data, XL, UL, lam, mu), data.x0_agents, UA)
+    return jax.vmap(one)(_agent_data(team, data, XL, UL, XA, lam, mu), data.x0_agents, UA)
 
 
 def solve_load(team, data, XA, UA, lam, mu, UL, settings, cap, inner_max_iterations):
     """The load subproblem. -> ilqr.Solution."""
-    d = LoadData(data.load, data.cable_length, XA, UA, lam, mu)
+    d = LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
     return ilqr.solve(LoadSubproblem(team), d, data.x0_load, UL, settings.inner,
                       inner_max_iterations, cap)
 
 
 @functools.partial(jax.jit, static_argnames=("team", "order", "schedule", "max_outer_iterations",
                                              "inner_max_iterations", "store_iterates",
-                                             "progress"))
+                                             "progress", "presolve"))
 def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Settings(),
           order: str = "load_first", schedule: str = "geometric", max_outer_iterations: int = 30,
           inner_max_iterations: int = 100, store_iterates: bool = False,
-          progress: bool = False) -> Solution:
-    """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu)."""
-    XL0, XA0 = tm.simulate(team, data, UL0, UA0)
+          progress: bool = False, X0=None, presolve: bool = False) -> Solution:
+    """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu).
+
+    X0: None (the first subproblems see the joint rollout of the initial controls) or
+    (XL0: (N, nxL), XA0: (b, N, nx)) initial trajectories seen instead (e.g.
+    `team.formation_path`); the initial controls remain the subproblems' warm starts.
+    presolve: start from `presolve_load` (the load solved alone, the agents in formation around it).
+    """
+    if presolve:
+        X0, UL0, UA0 = presolve_load(team, data, UL0, UA0)
+    XL0, XA0 = tm.simulate(team, data, UL0, UA0) if X0 is None else X0
+    UL0, UA0 = extend_controls(team, UL0, UA0, XL0, XA0)
     c0 = constraint_values(team, data, XL0, UL0, XA0, UA0)
     dtype = XL0.dtype
     lam0 = jax.tree.map(jnp.zeros_like, c0)
@@ -289,7 +497,7 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
     if store_iterates:
         iterates = (jnp.zeros((max_outer_iterations,) + XL0.shape, dtype),
                     jnp.zeros((max_outer_iterations,) + XA0.shape, dtype))
-    init = _State(XL0, UL0, XA0, UA0, lam0, mu0, max_abs(c0), jnp.asarray(jnp.inf, dtype),
+    init = _State(XL0, UL0, XA0, UA0, lam0, mu0, max_violation(c0), jnp.asarray(jnp.inf, dtype),
                   jnp.int32(0), jnp.int32(0), jnp.int32(Status.RUNNING), hist, iterates)
 
     def cond(s):
@@ -300,17 +508,16 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
         args = (settings, cap, inner_max_iterations)
         if order == "load_first":
             L = solve_load(team, data, s.XA, s.UA, s.lam, s.mu, s.UL, *args)
-            A = solve_agents(team, data, L.X, L.U, s.lam, s.mu, s.UA, *args)
+            A = solve_agents(team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args)
             c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
         else:
-            A = solve_agents(team, data, s.XL, s.UL, s.lam, s.mu, s.UA, *args)
+            A = solve_agents(team, data, s.XL, s.UL, s.XA, s.lam, s.mu, s.UA, *args)
             L = solve_load(team, data, A.X, A.U, s.lam, s.mu, s.UL, *args)
             c_half = constraint_values(team, data, s.XL, s.UL, A.X, A.U)
         c = constraint_values(team, data, L.X, L.U, A.X, A.U)
-        primal = max_abs(c)
-        dual = max_abs(jax.tree.map(lambda m, a, h: m * (a - h), s.mu, c, c_half))
-        lam = jax.tree.map(lambda l, m, v: cons.update_eq(l, m, v, settings.lambda_max),
-                           s.lam, s.mu, c)
+        primal = max_violation(c)
+        dual = dual_residual(s.mu, c, c_half)
+        lam = update_multipliers(s.lam, s.mu, c, settings.lambda_max)
         lam_scale = jnp.maximum(1.0, max_abs(lam))
         if schedule == "geometric":
             factor = settings.penalty_scaling
@@ -324,7 +531,8 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
             changes = s.changes + (grow | shrink).astype(jnp.int32)
         mu = jax.tree.map(lambda m: jnp.minimum(m * factor, settings.penalty_max), s.mu)
 
-        cost = tm.team_cost(team, data, L.X, L.U, A.X, A.U)
+        ul, ua = model_controls(team, L.U, A.U)
+        cost = tm.team_cost(team, data, L.X, ul, A.X, ua)
         # a subproblem whose line search failed did not move: its zero dual residual is no
         # evidence of convergence
         inner_failed = (L.status == Status.LINE_SEARCH_FAILED) | \
@@ -361,8 +569,9 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
 
     s = lax.while_loop(cond, body, init)
     status = jnp.where(s.status == Status.RUNNING, Status.MAX_ITERATIONS, s.status)
-    cost = tm.team_cost(team, data, s.XL, s.UL, s.XA, s.UA)
+    UL, UA = model_controls(team, s.UL, s.UA)
+    cost = tm.team_cost(team, data, s.XL, UL, s.XA, UA)
     length_err = jnp.max(tm.cable_length_error(team, data, s.XL, s.XA))
-    return Solution(s.XL, s.UL, s.XA, s.UA, cost, s.primal, length_err, s.primal, s.dual,
+    return Solution(s.XL, UL, s.XA, UA, cost, s.primal, length_err, s.primal, s.dual,
                     status.astype(jnp.int32), s.outer, s.lam, s.mu, s.history, s.iterates)
 

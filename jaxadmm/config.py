@@ -22,7 +22,8 @@ from jaxadmm.models import CABLE_MODELS
 
 AGENTS = ("quadrotor", "double_integrator")
 METHODS = ("admm", "admm-parallel", "joint")
-GUESSES = ("static", "hover", "constant", "uniform")
+GUESSES = ("static", "hover", "constant", "uniform", "trim")
+FORMATION_PRESETS = ("ral20",)
 PENALTY_SCHEDULES = ("geometric", "adaptive")
 DEFAULT_CONFIG = "r19_3quad"
 QUADROTOR_BODY_RADIUS = 0.275  # m: arm length plus a propeller radius, for formation spacing
@@ -34,9 +35,10 @@ class ConfigError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class Field:
-    """kind: 'int' | 'float' | 'bool' | 'str' | 'vector' | 'weight' (scalar or list);
-    choices: allowed strings; low/high: bounds; strict: exclusive low bound; optional: may be
-    absent (None); required: must be given (the default is only documentation)."""
+    """kind: 'int' | 'float' | 'bool' | 'str' | 'vector' | 'weight' (scalar or list) | 'rows'
+    (a list of lists of `width` numbers); choices: allowed strings; low/high: bounds; strict:
+    exclusive low bound; optional: may be absent (None); required: must be given (the default
+    is only documentation)."""
 
     kind: str
     default: Any = None
@@ -47,6 +49,7 @@ class Field:
     optional: bool = False
     required: bool = False
     doc: str = ""
+    width: int = 0
 
 
 F = Field
@@ -66,9 +69,17 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "report_compat": F("bool", False, doc="reproduce the R19 code's two model defects"),
         "attitude_error": F("bool", False, doc="quaternion error vec(q_ref⁻¹ q) in agent costs"),
         "terminal_goal": F("bool", False, doc="x_N = x_goal for every body"),
+        "load_terminal_goal": F("bool", False, doc="x_N = x_goal for the load only (RAL20)"),
+        "hover_reference": F("bool", False,
+                             doc="control references u_ref = the hover trim; quadrotors start "
+                                 "and end at the trim attitude (RAL20)"),
         "dtype": F("str", "float64", choices=("float64", "float32")),
     },
     "formation": {
+        "preset": F("str", None, optional=True, choices=FORMATION_PRESETS,
+                    doc="'ral20': radius 1.2 m and cables 1.55 m for up to 6 agents, 3.0 m and "
+                        "3.875 m beyond; fills radius, height, cable_length, azimuth_offset "
+                        "that are not given"),
         "radius": F("float", 0.9428090415820634, **NONNEG),
         "height": F("float", 4.0 / 3.0, **POS),
         "azimuth_offset": F("float", 0.0, doc="radians"),
@@ -86,6 +97,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "Q": F("weight", 0.01, **NONNEG),
         "R": F("weight", 1e-5, **NONNEG),
         "Qf": F("weight", 1e4, **NONNEG),
+        "radius": F("float", 0.2, **NONNEG, doc="body radius for obstacles"),
     },
     "agent": {
         "mass": F("weight", 0.5, **POS, doc="scalar or one per agent"),
@@ -95,6 +107,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "inertia": F("vector", [0.0023, 0.0023, 0.004], **POS),
         "arm_length": F("float", 0.175, **POS),
         "km": F("float", 0.0245, **POS),
+        "radius": F("float", 0.275, **NONNEG, doc="body radius for obstacles"),
     },
     "solver": {
         "method": F("str", "admm", choices=METHODS),
@@ -113,11 +126,44 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "initial_control": F("float", 0.0, doc="value of every control for 'constant'"),
         "seed": F("int", 0, low=0, doc="seed of the 'uniform' guess"),
         "store_iterates": F("bool", False, doc="keep every outer iterate (viewer)"),
+        "position_copies": F("bool", False,
+                             doc="tension-model ADMM: each body optimises copies of the other "
+                                 "cable ends' positions, tied by coupling constraints"),
+        "presolve": F("bool", False, doc="ADMM starts from the load solved alone, the agents "
+                                         "carried around it in formation (RAL20)"),
         "joint_penalty_initial": F("float", 1.0, **POS, doc="joint AL-iLQR: first penalty"),
         "joint_penalty_scaling": F("float", 10.0, low=1.0, doc="joint AL-iLQR: growth"),
         "joint_inner_max_iterations": F("int", 200, low=1, high=100000),
         "joint_inner_cost_tolerance": F("float", 1e-6, **POS),
         "joint_constraint_tolerance": F("float", 1e-6, **POS),
+    },
+    # local constraints of every body (jaxadmm.environment); an absent key: no such constraint
+    "limits": {
+        "thrust_min": F("float", None, optional=True, doc="N, each rotor (each actuation "
+                                                          "component of a double integrator)"),
+        "thrust_max": F("float", None, optional=True, doc="N, each rotor"),
+        "floor": F("float", None, optional=True, doc="z ≥ floor for every body (m)"),
+        "ceiling": F("float", None, optional=True, doc="z ≤ ceiling for every body (m)"),
+        "separation": F("float", None, optional=True, **POS,
+                        doc="least horizontal distance between agents (m)"),
+        "taut_cables": F("bool", False, doc="tensions ≥ 0 (tension model)"),
+    },
+    "obstacles": {
+        "vertical": F("rows", None, optional=True, width=3,
+                      doc="vertical cylinders [[x, y, radius], ...]"),
+        "horizontal": F("rows", None, optional=True, width=3,
+                        doc="horizontal cylinders along y [[x, z, radius], ...]"),
+        "inflation_scale": F("float", 1.0, **NONNEG,
+                             doc="clearance = radius + scale·(body radius) + margin"),
+        "inflation_margin": F("float", 0.0, **NONNEG, doc="m"),
+    },
+    # a waypoint cost ½·weight·‖r − r̂‖² on every body's position at one knot (RAL20's fan)
+    "waypoint": {
+        "knot": F("int", None, optional=True, low=1, doc="1-based knot"),
+        "weight": F("float", 10.0, **NONNEG),
+        "load": F("vector", None, optional=True, doc="load position at the knot"),
+        "agents": F("rows", None, optional=True, width=3,
+                    doc="one position per agent [[x, y, z], ...]"),
     },
     # `jaxadmm batch`: uniform ranges [low, high] of the sampled formation parameters; an
     # absent range keeps the config's own value for every problem (see jaxadmm.batch)
@@ -156,6 +202,9 @@ class Config:
     load: MappingProxyType
     agent: MappingProxyType
     solver: MappingProxyType
+    limits: MappingProxyType
+    obstacles: MappingProxyType
+    waypoint: MappingProxyType
     batch: MappingProxyType
 
     @property
@@ -236,6 +285,17 @@ def _coerce(source, where, value, f: Field):
         v = _to_float(source, where, value)
         _check_bounds(source, where, v, f)
         return v
+    if f.kind == "rows":
+        if not isinstance(value, list) or not all(
+                isinstance(r, list) and len(r) == f.width and all(_is_number(v) for v in r)
+                for r in value):
+            _fail(source, where, f"must be a list of [{f.width} numbers] rows, got "
+                                 f"{_show(value)}")
+        out = [[_to_float(source, where, v) for v in r] for r in value]
+        for r in out:
+            for v in r:
+                _check_bounds(source, where, v, f)
+        return out
     # vector / weight: a list of numbers (weight: or a single number)
     if f.kind == "weight" and _is_number(value):
         v = _to_float(source, where, value)
@@ -306,6 +366,7 @@ def from_dict(raw: dict, source: str = "<dict>", name: str = "config") -> Config
             else:
                 values[key] = copy.deepcopy(f.default)
         out[section] = values
+    _apply_preset(raw.get("formation", {}), out)
     _check_consistency(source, out)
     return Config(name=name, source=source, **{s: MappingProxyType(v) for s, v in out.items()})
 
@@ -332,6 +393,24 @@ def _formation_offsets(d, b, radius, height, azimuth_offset):
         else:
             out.append((radius * math.cos(az), height))
     return out
+
+
+def preset_formation(preset: str, num_agents: int) -> dict:
+    """The formation of a preset for b agents: radius, height, cable_length, azimuth_offset."""
+    # RAL20: cables 50.73° from vertical; for L > 6 the larger geometry; L = 2 turned 90°
+    radius, length = (1.2, 1.55) if num_agents <= 6 else (3.0, 3.875)
+    return {"radius": radius, "cable_length": length,
+            "height": math.sqrt(length**2 - radius**2),
+            "azimuth_offset": math.pi / 2 if num_agents == 2 else 0.0}
+
+
+def _apply_preset(given: dict, c: dict):
+    fm = c["formation"]
+    if fm["preset"] is None:
+        return
+    for key, value in preset_formation(fm["preset"], c["problem"]["num_agents"]).items():
+        if given.get(key) is None:
+            fm[key] = value
 
 
 def _check_consistency(source, c):
@@ -409,7 +488,46 @@ def _check_consistency(source, c):
     s = c["solver"]
     if s["inner_first_max_iterations"] > 0 and s["inner_first_max_iterations"] < 1:
         _fail(source, "solver.inner_first_max_iterations", "must be 0 or >= 1")
+    _check_constraints(source, c)
     _check_batch(source, c)
+
+
+def _check_constraints(source, c):
+    """[limits], [obstacles], [waypoint] against the problem."""
+    p, lim, ob, wp = c["problem"], c["limits"], c["obstacles"], c["waypoint"]
+    d, b = p["dim"], p["num_agents"]
+    lo, hi = lim["thrust_min"], lim["thrust_max"]
+    if lo is not None and hi is not None and lo >= hi:
+        _fail(source, "limits.thrust_max", f"{hi:g} must exceed limits.thrust_min {lo:g}")
+    lo, hi = lim["floor"], lim["ceiling"]
+    if lo is not None and hi is not None and lo >= hi:
+        _fail(source, "limits.ceiling", f"{hi:g} must be above limits.floor {lo:g}")
+    if lim["taut_cables"] and p["cable_model"] != "tension":
+        _fail(source, "limits.taut_cables", "needs problem.cable_model = \"tension\" (the "
+                                             "force model has no tensions)")
+    for key in ("vertical", "horizontal"):
+        rows = ob[key]
+        if rows is None:
+            continue
+        if d != 3:
+            _fail(source, f"obstacles.{key}", "cylinder obstacles need dim = 3")
+        for i, r in enumerate(rows):
+            if r[2] <= 0.0:
+                _fail(source, f"obstacles.{key}", f"row {i}: radius must be > 0, got {r[2]:g}")
+    if wp["knot"] is None:
+        if wp["load"] is not None or wp["agents"] is not None:
+            _fail(source, "waypoint.knot", "required field missing (waypoint positions given)")
+        return
+    if wp["knot"] > p["knots"]:
+        _fail(source, "waypoint.knot", f"{wp['knot']} exceeds problem.knots = {p['knots']}")
+    if wp["load"] is None or wp["agents"] is None:
+        _fail(source, "waypoint.load" if wp["load"] is None else "waypoint.agents",
+              "required field missing (a waypoint needs the load and every agent)")
+    if len(wp["load"]) != d:
+        _fail(source, "waypoint.load", f"must have {d} entries (dim = {d}), got {len(wp['load'])}")
+    if len(wp["agents"]) != b or d != 3:
+        _fail(source, "waypoint.agents", f"must have {b} rows of 3 numbers (num_agents = {b}, "
+                                         f"dim = 3), got {len(wp['agents'])}")
 
 
 def _check_batch(source, c):

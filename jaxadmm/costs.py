@@ -9,6 +9,9 @@ option, the quaternion block replaced by the vector part of q̄⁻¹ ⊗ q (so e
 It is stored as matrix square roots (SᵀS = Q) so the cost is ½‖r‖² of a residual r that is
 linear in (x, u): its Gauss-Newton Hessian JᵀJ is exact for these costs, and constraint
 penalties (see `constraints.py`) add residuals of the same form.
+
+Optional waypoint terms (RAL20's mid-horizon "fan"): ½ w_k ‖x_k[:p] − x̂_k‖² at every knot k
+(not scaled by dt; w_k = 0 at knots without a waypoint), p the waypoint width (a position).
 """
 
 from __future__ import annotations
@@ -22,13 +25,16 @@ from jaxadmm.models import quaternion
 
 
 class QuadraticCost(NamedTuple):
-    """Q_sqrt: (ne, ne), R_sqrt: (nu, nu), Qf_sqrt: (ne, ne), x_ref: (N, nx), u_ref: (N-1, nu)."""
+    """Q_sqrt: (ne, ne), R_sqrt: (nu, nu), Qf_sqrt: (ne, ne), x_ref: (N, nx), u_ref: (N-1, nu);
+    waypoint: (N, p) and waypoint_sqrt_weight: (N,) √w_k, or None (no waypoint terms)."""
 
     Q_sqrt: jax.Array
     R_sqrt: jax.Array
     Qf_sqrt: jax.Array
     x_ref: jax.Array
     u_ref: jax.Array
+    waypoint: jax.Array | None = None
+    waypoint_sqrt_weight: jax.Array | None = None
 
 
 def weight_matrix(w, n: int, dtype=None):
@@ -56,11 +62,13 @@ def error_dim(nx: int, quaternion_start: int | None) -> int:
     return nx - 1 if quaternion_start is not None else nx
 
 
-def quadratic_cost(Q, R, Qf, x_ref, u_ref, quaternion_start: int | None = None, dtype=None):
+def quadratic_cost(Q, R, Qf, x_ref, u_ref, quaternion_start: int | None = None, dtype=None,
+                   waypoint=None, waypoint_weight=None):
     """Build a QuadraticCost; Q, R, Qf as in `weight_matrix`, x_ref: (N, nx), u_ref: (N-1, nu).
 
     quaternion_start: index of the quaternion in x for the attitude-error option, else None
     (then the quaternion, if any, is compared component-wise like any other state).
+    waypoint: (N, p), waypoint_weight: (N,) w_k ≥ 0, both or neither.
     """
     x_ref = jnp.asarray(x_ref, dtype=dtype)
     u_ref = jnp.asarray(u_ref, dtype=dtype)
@@ -72,6 +80,9 @@ def quadratic_cost(Q, R, Qf, x_ref, u_ref, quaternion_start: int | None = None, 
         Qf_sqrt=matrix_sqrt(weight_matrix(Qf, ne, x_ref.dtype)),
         x_ref=x_ref,
         u_ref=u_ref,
+        waypoint=None if waypoint is None else jnp.asarray(waypoint, dtype=x_ref.dtype),
+        waypoint_sqrt_weight=None if waypoint is None
+        else jnp.sqrt(jnp.asarray(waypoint_weight, dtype=x_ref.dtype)),
     )
 
 
@@ -88,12 +99,22 @@ def stage_residual(cost: QuadraticCost, k, x, u, dt, quaternion_start: int | Non
     """r_k with ½‖r_k‖² = dt·[½ eᵀQe + ½ ΔuᵀRΔu]. -> (ne + nu,)."""
     e = state_error(x, cost.x_ref[k], quaternion_start)
     s = jnp.sqrt(dt)
-    return jnp.concatenate([s * (cost.Q_sqrt @ e), s * (cost.R_sqrt @ (u - cost.u_ref[k]))])
+    return jnp.concatenate([s * (cost.Q_sqrt @ e), s * (cost.R_sqrt @ (u - cost.u_ref[k])),
+                            waypoint_residual(cost, k, x)])
+
+
+def waypoint_residual(cost: QuadraticCost, k, x):
+    """√w_k (x[:p] − x̂_k), or (0,) without waypoints."""
+    if cost.waypoint is None:
+        return jnp.zeros((0,), x.dtype)
+    p = cost.waypoint.shape[-1]
+    return cost.waypoint_sqrt_weight[k] * (x[:p] - cost.waypoint[k])
 
 
 def terminal_residual(cost: QuadraticCost, x, quaternion_start: int | None = None):
-    """r_N with ½‖r_N‖² = ½ e_Nᵀ Q_f e_N. -> (ne,)."""
-    return cost.Qf_sqrt @ state_error(x, cost.x_ref[-1], quaternion_start)
+    """r_N with ½‖r_N‖² = ½ e_Nᵀ Q_f e_N (+ a waypoint term at the last knot). -> (ne,)."""
+    e = cost.Qf_sqrt @ state_error(x, cost.x_ref[-1], quaternion_start)
+    return jnp.concatenate([e, waypoint_residual(cost, -1, x)])
 
 
 def trajectory_cost(cost: QuadraticCost, X, U, dt, quaternion_start: int | None = None):

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxadmm import auglag, integrators
+from jaxadmm import environment as envm
 from jaxadmm import team as tm
 
 
@@ -86,21 +87,39 @@ class JointProblem:
             jnp.arange(t.num_agents), data.cable_length, xa, ua)
         return c.reshape(-1)
 
-    def stage_ineq(self, data, k, z, v):
-        return jnp.zeros((0,), z.dtype)
+    def stage_ineq(self, data: tm.TeamData, k, z, v):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), z.dtype)
+        xl, xa = self.split_state(z)
+        ul, ua = self.split_control(v)
+        lim, env = t.limits, data.env
+        others = xa[:, : t.dim]
+        ha = jax.vmap(lambda i, x, u: envm.agent_stage(lim, env, t.agent, k, x, u, i, others))(
+            jnp.arange(t.num_agents), xa, ua)
+        return jnp.concatenate([envm.load_stage(lim, env, t.load, k, xl, ul), ha.reshape(-1)])
 
     def terminal_eq(self, data: tm.TeamData, z):
         t = self.team
         xl, xa = self.split_state(z)
         c = jax.vmap(lambda ell, x: tm.terminal_coupling(t, ell, x, xl))(data.cable_length, xa)
         parts = [c.reshape(-1)]
+        if t.load_has_goal:
+            parts.append(xl - data.load.cost.x_ref[-1])
         if t.terminal_goal:
-            parts += [xl - data.load.cost.x_ref[-1],
-                      (xa - data.agents.cost.x_ref[:, -1]).reshape(-1)]
+            parts.append((xa - data.agents.cost.x_ref[:, -1]).reshape(-1))
         return jnp.concatenate(parts)
 
-    def terminal_ineq(self, data, z):
-        return jnp.zeros((0,), z.dtype)
+    def terminal_ineq(self, data: tm.TeamData, z):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), z.dtype)
+        xl, xa = self.split_state(z)
+        lim, env = t.limits, data.env
+        others = xa[:, : t.dim]
+        ha = jax.vmap(lambda i, x: envm.agent_terminal(lim, env, t.agent, x, i, others))(
+            jnp.arange(t.num_agents), xa)
+        return jnp.concatenate([envm.load_terminal(lim, env, t.load, xl), ha.reshape(-1)])
 
 
 @functools.partial(jax.jit, static_argnames=("team", "max_outer_iterations",

@@ -65,6 +65,8 @@ class Solution:
             "load_goal": self.config_goal(),
             "model": model_summary(self.config),
             "config": self.config.name,
+            "obstacles": obstacle_summary(self.config),
+            "limits": {k: v for k, v in self.config.limits.items() if v not in (None, False)},
         }
 
     def config_goal(self):
@@ -101,6 +103,20 @@ def model_summary(config: Config) -> dict:
     }
 
 
+def obstacle_summary(config: Config) -> list:
+    """The `obstacles` list of summary.json (the viewer draws them): cylinders with their own
+    radius and the clearance each kind of body keeps."""
+    ob = config.obstacles
+    clearance = lambda r: ob["inflation_scale"] * r + ob["inflation_margin"]
+    extra = {"agent_clearance": clearance(config.agent["radius"]),
+             "load_clearance": clearance(config.load["radius"])}
+    out = [dict(kind="vertical_cylinder", x=x, y=y, radius=r, **extra)
+           for x, y, r in ob["vertical"] or []]
+    out += [dict(kind="horizontal_cylinder", x=x, z=z, radius=r, **extra)
+            for x, z, r in ob["horizontal"] or []]
+    return out
+
+
 def admm_settings(config: Config) -> admm.Settings:
     s = config.solver
     return admm.Settings(
@@ -128,7 +144,7 @@ def admm_static(config: Config, method: str, progress: bool = False) -> dict:
                 schedule=s["penalty_schedule"], max_outer_iterations=s["max_outer_iterations"],
                 inner_max_iterations=max(s["inner_max_iterations"],
                                          s["inner_first_max_iterations"]),
-                store_iterates=s["store_iterates"], progress=progress)
+                store_iterates=s["store_iterates"], progress=progress, presolve=s["presolve"])
 
 
 def _timed_compile(fn, *args, **static):

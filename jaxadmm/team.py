@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxadmm import costs, integrators
+from jaxadmm import environment as envm
 from jaxadmm.body_problem import BodyData, BodyProblem
 from jaxadmm.models import (Body, PointMass, Quadrotor, default_gravity, double_integrator,
                             point_mass_params, quadrotor_params)
@@ -30,13 +31,23 @@ from jaxadmm.models import load as load_body
 @dataclasses.dataclass(frozen=True)
 class Team:
     """agent: the agent model (one for all b agents), num_agents: b, integrator: name,
-    attitude_error: quaternion error in agent costs, terminal_goal: x_N = goal constraints."""
+    attitude_error: quaternion error in agent costs, terminal_goal: x_N = goal constraints
+    for every body, load_goal: x_N = goal for the load only, limits: the local constraints
+    of `environment.py`, position_copies: ADMM gives each body copies of the other cable
+    ends' positions (tension model, see `admm.py`)."""
 
     agent: Body
     num_agents: int
     integrator: str = "rk3"
     attitude_error: bool = False
     terminal_goal: bool = False
+    load_goal: bool = False
+    limits: envm.Limits = envm.Limits()
+    position_copies: bool = False
+
+    @property
+    def load_has_goal(self) -> bool:
+        return self.terminal_goal or self.load_goal
 
     @property
     def dim(self) -> int:
@@ -69,14 +80,15 @@ class Team:
 
     @property
     def terminal_local_dim_load(self) -> int:
-        return self.load.nx if self.terminal_goal else 0
+        return self.load.nx if self.load_has_goal else 0
 
 
 class TeamData(NamedTuple):
     """Arrays of a team problem.
 
     load: BodyData of the load; agents: BodyData with a leading agent axis b;
-    cable_length: (b,); x0_load: (nxL,); x0_agents: (b, nx) initial states.
+    cable_length: (b,); x0_load: (nxL,); x0_agents: (b, nx) initial states;
+    env: `environment.Environment` (the numbers of team.limits).
     The goals are the last rows of the cost references (cost.x_ref[-1]).
     """
 
@@ -85,6 +97,7 @@ class TeamData(NamedTuple):
     cable_length: jax.Array
     x0_load: jax.Array
     x0_agents: jax.Array
+    env: envm.Environment | None = None
 
 
 # --- coupling -----------------------------------------------------------------------------
@@ -133,6 +146,36 @@ def all_coupling(team: Team, data: TeamData, XL, UL, XA, UA):
     return jax.vmap(agent)(idx, data.cable_length, XA, UA)
 
 
+def agent_local(team: Team, env, i, X, U, P):
+    """Agent i's local constraint rows (h ≤ 0) over its trajectory X: (N, nx), U: (N-1, nu);
+    P: (b, N, d) every agent's positions (separation). -> (N-1, na), (naN,)."""
+    k = jnp.arange(U.shape[0])
+    PT = jnp.swapaxes(P, 0, 1)
+    lim, body = team.limits, team.agent
+    if not lim.any:
+        return jnp.zeros((U.shape[0], 0), X.dtype), jnp.zeros((0,), X.dtype)
+    stage = jax.vmap(lambda k, x, u, o: envm.agent_stage(lim, env, body, k, x, u, i, o))(
+        k, X[:-1], U, PT[:-1])
+    return stage, envm.agent_terminal(lim, env, body, X[-1], i, PT[-1])
+
+
+def all_agent_local(team: Team, data: TeamData, XA, UA):
+    """Every agent's local rows. -> (b, N-1, na), (b, naN)."""
+    P = XA[:, :, : team.dim]
+    return jax.vmap(lambda i, X, U: agent_local(team, data.env, i, X, U, P))(
+        jnp.arange(team.num_agents), XA, UA)
+
+
+def load_local(team: Team, env, XL, UL):
+    """The load's local constraint rows. -> (N-1, nl), (nlN,)."""
+    k = jnp.arange(UL.shape[0])
+    lim, body = team.limits, team.load
+    if not lim.any:
+        return jnp.zeros((UL.shape[0], 0), XL.dtype), jnp.zeros((0,), XL.dtype)
+    stage = jax.vmap(lambda k, x, u: envm.load_stage(lim, env, body, k, x, u))(k, XL[:-1], UL)
+    return stage, envm.load_terminal(lim, env, body, XL[-1])
+
+
 def cable_length_error(team: Team, data: TeamData, XL, XA):
     """| ‖r_i − r_L‖ − ℓ_i | in metres at every knot. -> (b, N)."""
     dist = jnp.linalg.norm(XA[:, :, : team.dim] - XL[None, :, : team.dim], axis=-1)
@@ -176,6 +219,28 @@ def simulate(team: Team, data: TeamData, UL, UA):
     return XL, XA
 
 
+def formation_path(team: Team, data: TeamData):
+    """The team translated rigidly from its start to its goal along a smoothstep profile
+    s(τ) = 3τ² − 2τ³ (at rest at both ends), attitudes and formation as at the start.
+
+    -> XL: (N, nxL), XA: (b, N, nx): trajectories, not a rollout of any control.
+    """
+    d = team.dim
+    N = data.load.cost.x_ref.shape[0]
+    tau = jnp.linspace(0.0, 1.0, N, dtype=data.x0_load.dtype)
+    s, ds = 3 * tau**2 - 2 * tau**3, 6 * tau * (1 - tau)
+    horizon = data.load.dt * (N - 1)
+    shift = data.load.cost.x_ref[-1, :d] - data.x0_load[:d]
+    pos, vel = s[:, None] * shift, (ds / horizon)[:, None] * shift
+
+    def moved(x0, v_start):
+        X = jnp.tile(x0, (N, 1)).at[:, :d].add(pos)
+        return X.at[:, v_start:v_start + d].set(vel)
+
+    v_agent = 7 if isinstance(team.agent, Quadrotor) else d
+    return moved(data.x0_load, d), jax.vmap(lambda x: moved(x, v_agent))(data.x0_agents)
+
+
 def team_cost(team: Team, data: TeamData, XL, UL, XA, UA):
     """Σ over bodies of each body's own cost. -> ()."""
     lc = team.load_problem.cost(data.load, XL, UL)
@@ -215,6 +280,45 @@ class Guess(NamedTuple):
     UA: jax.Array
 
 
+def limits_from_config(config) -> envm.Limits:
+    lim, ob = config.limits, config.obstacles
+    return envm.Limits(
+        thrust=lim["thrust_min"] is not None or lim["thrust_max"] is not None,
+        floor=lim["floor"] is not None, ceiling=lim["ceiling"] is not None,
+        vertical_cylinders=len(ob["vertical"] or []),
+        horizontal_cylinders=len(ob["horizontal"] or []),
+        tension=lim["taut_cables"], separation=lim["separation"] is not None)
+
+
+def environment_from_config(config, dtype) -> envm.Environment:
+    lim, ob = config.limits, config.obstacles
+    val = lambda v, default: default if v is None else v
+    clearance = lambda r: ob["inflation_scale"] * r + ob["inflation_margin"]
+    return envm.environment(
+        thrust_min=val(lim["thrust_min"], -np.inf), thrust_max=val(lim["thrust_max"], np.inf),
+        floor=val(lim["floor"], -np.inf), ceiling=val(lim["ceiling"], np.inf),
+        separation=val(lim["separation"], 0.0),
+        vertical=np.array(ob["vertical"] or np.zeros((0, 3))),
+        horizontal=np.array(ob["horizontal"] or np.zeros((0, 3))),
+        agent_clearance=clearance(config.agent["radius"]),
+        load_clearance=clearance(config.load["radius"]), dtype=dtype)
+
+
+def _waypoints(config, N):
+    """(load (N, d), agents (b, N, d), weight (N,)) or None."""
+    wp = config.waypoint
+    if wp["knot"] is None:
+        return None
+    k = wp["knot"] - 1
+    weight = np.zeros(N)
+    weight[k] = wp["weight"]
+    load = np.zeros((N, len(wp["load"])))
+    load[k] = wp["load"]
+    agents = np.zeros((len(wp["agents"]), N, 3))
+    agents[:, k] = wp["agents"]
+    return load, agents, weight
+
+
 def from_config(config):
     """Team, TeamData and the initial guess of a validated `config.Config`."""
     p, fm, lo, ag, so = config.problem, config.formation, config.load, config.agent, config.solver
@@ -225,7 +329,9 @@ def from_config(config):
         agent = Quadrotor(cable_model=p["cable_model"])
     else:
         agent = double_integrator(d, p["cable_model"])
-    team = Team(agent, b, p["integrator"], p["attitude_error"], p["terminal_goal"])
+    team = Team(agent, b, p["integrator"], p["attitude_error"], p["terminal_goal"],
+                p["load_terminal_goal"], limits_from_config(config),
+                so["position_copies"] and p["cable_model"] == "tension")
     gravity = np.array(default_gravity(d))
 
     # geometry
@@ -254,25 +360,41 @@ def from_config(config):
         plist = [point_mass_params(d, m, 1, tuple(gravity), None, dtype) for m in masses]
     agent_params = jax.tree.map(lambda *a: jnp.stack(a), *plist)
 
+    # hover trim (controls and quadrotor attitudes holding every body still)
+    hover = None
+    if p["hover_reference"] or so["initial_guess"] == "trim":
+        from jaxadmm import trim
+
+        hover = trim.hover_trim(team, agent_params, load_params, offsets, masses, lo["mass"],
+                                gravity)
+    attitudes = hover.attitudes if (hover is not None and p["hover_reference"]) \
+        else np.tile([1.0, 0, 0, 0], (b, 1))
+
     # states
     x0L = np.concatenate([load_start, np.zeros(d)])
     xgL = np.concatenate([load_goal, np.zeros(d)])
 
-    def agent_state(pos):
+    def agent_state(pos, q):
         if p["agent"] == "quadrotor":
-            return np.concatenate([pos, [1.0, 0, 0, 0], np.zeros(6)])
+            return np.concatenate([pos, q, np.zeros(6)])
         return np.concatenate([pos, np.zeros(d)])
 
-    x0A = np.stack([agent_state(load_start + o) for o in offsets])
-    xgA = np.stack([agent_state(load_goal + o) for o in offsets])
+    x0A = np.stack([agent_state(load_start + o, q) for o, q in zip(offsets, attitudes)])
+    xgA = np.stack([agent_state(load_goal + o, q) for o, q in zip(offsets, attitudes)])
 
-    # costs
+    # costs (control references: zero, or the hover trim)
     qs = team.agent_problem.quaternion_start
     nuL, nu = team.load.nu, agent.nu
+    uL_ref = np.zeros(nuL) if not p["hover_reference"] else hover.UL
+    uA_ref = np.zeros((b, nu)) if not p["hover_reference"] else hover.UA
+    wps = _waypoints(config, N)
+    wl = {} if wps is None else dict(waypoint=wps[0], waypoint_weight=wps[2])
     load_cost = costs.quadratic_cost(lo["Q"], lo["R"], lo["Qf"], np.tile(xgL, (N, 1)),
-                                     np.zeros((N - 1, nuL)), None, dtype)
-    agent_costs = [costs.quadratic_cost(ag["Q"], ag["R"], ag["Qf"], np.tile(xg, (N, 1)),
-                                        np.zeros((N - 1, nu)), qs, dtype) for xg in xgA]
+                                     np.tile(uL_ref, (N - 1, 1)), None, dtype, **wl)
+    agent_costs = [costs.quadratic_cost(
+        ag["Q"], ag["R"], ag["Qf"], np.tile(xg, (N, 1)), np.tile(uA_ref[i], (N - 1, 1)), qs,
+        dtype, **({} if wps is None else dict(waypoint=wps[1][i], waypoint_weight=wps[2])))
+        for i, xg in enumerate(xgA)]
     agent_cost = jax.tree.map(lambda *a: jnp.stack(a), *agent_costs)
 
     dt_arr = jnp.asarray(dt, dtype)
@@ -282,9 +404,14 @@ def from_config(config):
                         jnp.zeros((b, N - 1, agent.nw), dtype)),
         cable_length=jnp.asarray(lengths, dtype),
         x0_load=jnp.asarray(x0L, dtype), x0_agents=jnp.asarray(x0A, dtype),
+        env=environment_from_config(config, dtype),
     )
-    guess = initial_guess(team, offsets, masses, lo["mass"], gravity, load_gravity, N,
-                          so["initial_guess"], so["initial_control"], so["seed"])
+    if so["initial_guess"] == "trim":
+        guess = Guess(np.tile(hover.UL, (N - 1, 1)),
+                      np.repeat(hover.UA[:, None], N - 1, axis=1))
+    else:
+        guess = initial_guess(team, offsets, masses, lo["mass"], gravity, load_gravity, N,
+                              so["initial_guess"], so["initial_control"], so["seed"])
     return team, data, Guess(jnp.asarray(guess.UL, dtype), jnp.asarray(guess.UA, dtype))
 
 

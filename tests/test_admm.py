@@ -94,8 +94,9 @@ def test_batched_agent_block_equals_one_by_one():
     c = admm.constraint_values(team, data, XL, guess.UL, XA, guess.UA)
     lam = jax.tree.map(lambda a: 0.1 * jnp.ones_like(a), c)
     mu = jax.tree.map(lambda a: 10.0 * jnp.ones_like(a), c)
-    batched = admm.solve_agents(team, data, XL, guess.UL, lam, mu, guess.UA, settings, 50, 50)
-    ad = admm._agent_data(data, XL, guess.UL, lam, mu)
+    batched = admm.solve_agents(team, data, XL, guess.UL, XA, lam, mu, guess.UA, settings, 50,
+                                50)
+    ad = admm._agent_data(team, data, XL, guess.UL, XA, lam, mu)
     prob = admm.AgentSubproblem(team)
     for i in range(team.num_agents):
         di = jax.tree.map(lambda a: a[i], ad)

@@ -1,0 +1,66 @@
+"""The RAL20 scenarios: a small doorway (N = 26) solved by ADMM with every constraint type,
+checked on the exported result (independent NumPy checks and re-simulation), and the
+point-to-point config for every team size 3..15."""
+
+import json
+
+import numpy as np
+import pytest
+
+import jaxadmm
+from jaxadmm import io, verify
+from conftest import CONFIGS
+import reference_sim
+
+SMALL_DOORWAY = ["problem.knots=26", "waypoint.knot=13", "solver.constraint_tolerance=1e-3"]
+
+
+@pytest.fixture(scope="module")
+def doorway(tmp_path_factory):
+    config = jaxadmm.load_config(CONFIGS / "ral20_doorway.toml", SMALL_DOORWAY)
+    sol = jaxadmm.solve(config, "admm")
+    out = jaxadmm.save(sol, tmp_path_factory.mktemp("door") / "run")
+    return config, sol, out
+
+
+def test_small_doorway_admm_converges_and_every_constraint_holds(doorway):
+    config, sol, out = doorway
+    assert sol.converged, sol.status
+    assert sol.max_violation <= 1e-3
+    report = verify.check_limits(sol, tolerance=1e-3)
+    assert report["ok"], report
+    expected = {"thrust_max", "thrust_min", "floor", "ceiling", "vertical_cylinders",
+                "separation", "tension", "load_goal"}
+    assert expected <= set(report["items"])
+    np.testing.assert_allclose(sol.load_states[-1, :3], [6.0, 0.0, 0.25], atol=1e-3)
+    # the team passed the door: at the door (x = 2.5..3) every quadrotor is inside the gap
+    arrays, summary = io.load_result(out)
+    XA = arrays["agent_states"]
+    near = (XA[..., 0] > 2.5) & (XA[..., 0] < 3.0)
+    assert near.any()
+    assert np.all(np.abs(XA[..., 1][near]) < 1.0 - 0.5 - 1.25 * 0.275 + 1e-3)
+    assert [o["kind"] for o in summary["obstacles"]] == ["vertical_cylinder"] * 4
+
+
+def test_small_doorway_is_physically_consistent(doorway):
+    _, sol, out = doorway
+    arrays, summary = io.load_result(out)
+    sim = reference_sim.resimulate(arrays, summary["model"])
+    # the load's cable directions come from copies of the quadrotor positions that agree
+    # with them to the constraint tolerance (1e-3 here); integrated over the horizon this
+    # leaves centimetres (the full doorway at 1e-4: see the README)
+    assert sim["max_state_error"] < 5e-2  # measured 0.039 m at the 1e-3 tolerance
+    assert sim["cable_length_error"].max() < 1e-3
+    np.testing.assert_allclose(arrays["load_controls"].T, arrays["agent_controls"][:, :, 4],
+                               atol=2e-3)
+
+
+@pytest.mark.parametrize("L", range(3, 16))
+def test_point_to_point_config_for_every_team_size(L):
+    config = jaxadmm.load_config(CONFIGS / "ral20_p2p.toml", [f"problem.num_agents={L}"])
+    fm = config.formation
+    radius, length = (1.2, 1.55) if L <= 6 else (3.0, 3.875)
+    assert fm["radius"] == radius and fm["cable_length"] == length
+    assert fm["height"] == pytest.approx(np.sqrt(length**2 - radius**2))
+    summary = json.loads(json.dumps(jaxadmm.solver.model_summary(config)))
+    assert summary["num_agents"] == L and summary["cable_length"] == [length] * L
