@@ -3,7 +3,7 @@ joint AL-iLQR solve; solve time (median of repeats, after compilation), outer it
 success and cost per L, a log-scale plot of time against L like the paper's, a table.
 
     python experiments/ral20_scaling.py [--teams 3 6 9 12 15] [--repeats 3] [--out DIR]
-    python experiments/ral20_scaling.py --quick     # L = 3, N = 11 (used by the tests)
+    python experiments/ral20_scaling.py --quick     # L = 3, N = 26 (used by the tests)
 
 Success means status "converged" (max violation ≤ constraint_tolerance; the RAL20 configs stop
 on the violation alone, as the paper does) and every local constraint of the exported result
@@ -24,7 +24,7 @@ CONFIG = ROOT / "configs" / "ral20_p2p.toml"
 PAPER = {  # RAL20, point-to-point: joint ("batch") and distributed parallel times [s]
     3: (1.52, 0.50), 15: (41.2, 0.58),
 }
-QUICK = ["problem.knots=11", "problem.horizon=10.0", "solver.max_outer_iterations=30"]
+QUICK = ["problem.knots=26", "solver.constraint_tolerance=1e-3"]
 
 
 def run(teams, methods, repeats, overrides=()):
@@ -89,7 +89,7 @@ def main(argv=None):
     ap.add_argument("--methods", nargs="+", default=["admm", "joint"])
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--out", default="runs/ral20_scaling")
-    ap.add_argument("--quick", action="store_true", help="L = 3, N = 11, one repeat")
+    ap.add_argument("--quick", action="store_true", help="L = 3, N = 26, one repeat")
     args = ap.parse_args(argv)
     if args.quick:
         rows = run([3], args.methods, 1, QUICK)

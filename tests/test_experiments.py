@@ -51,3 +51,21 @@ def test_bench_batch_quick():
     rows = bench_batch.main(["--quick", "--config", str(ROOT / "configs" / "r19_3di_3d.toml")])
     assert [r["size"] for r in rows] == [4]
     assert all(r["problems_per_s"] > 0 and r["loop_problems_per_s"] > 0 for r in rows)
+
+
+def test_ral20_scaling_quick(tmp_path):
+    import ral20_scaling
+
+    rows = ral20_scaling.main(["--quick", "--out", str(tmp_path)])
+    assert [(r["L"], r["method"]) for r in rows] == [(3, "admm"), (3, "joint")]
+    assert all(r["success"] for r in rows), rows
+    assert (tmp_path / "time_vs_L.png").stat().st_size > 1000
+    assert "| 3 | admm |" in (tmp_path / "table.md").read_text()
+
+
+def test_ral20_scenarios_quick(tmp_path):
+    import ral20_scenarios
+
+    rows = ral20_scenarios.main(["--quick", "--out", str(tmp_path)])
+    assert rows[0]["status"] == "converged" and rows[0]["worst_limit"] <= 1e-3
+    assert (tmp_path / "doorway" / "admm" / "summary.json").exists()
