@@ -15,6 +15,12 @@ the constraint values caused by the second block's update, μ∘(c(B1⁺, B2⁺)
 Stop when both are below their tolerances. Inner solves are warm-started and capped (inexact);
 the first outer iteration may have a larger cap. The loop is one `lax.while_loop` with
 preallocated histories.
+
+Local constraints of each body (`environment.py`: thrust, floor, ceiling, obstacles, taut
+cables, separation against the other agents' previous trajectories) are inequality terms of
+the same augmented Lagrangian, in that body's subproblem only. For the tension model,
+`team.position_copies` adds position copies (below) and `presolve=True` starts from the load
+solved alone (`presolve_load`).
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from jaxadmm import environment as envm
 from jaxadmm import auglag, ilqr, integrators
 from jaxadmm import team as tm
 from jaxadmm.body_problem import BodyData
+from jaxadmm.models import Quadrotor
 from jaxadmm.status import Status
 
 
@@ -57,16 +64,17 @@ class Duals(NamedTuple):
 
 
 EQUALITIES = ("stage", "terminal", "goal_load", "goal_agents", "copies")
+INEQUALITIES = ("agents_ineq", "agents_ineq_N", "load_ineq", "load_ineq_N")
 
 
 # --- position copies (tension model) -------------------------------------------------------
 # In the tension model a body's dynamics depend on the other cable end's position. Solving
 # each body with the others' positions as fixed inputs would find a Nash point of the bodies,
 # not an optimum of the team: no body would account for how its motion changes the others'
-# dynamics. So with team.position_copies each body gets copies of the positions its dynamics need as extra
-# controls, w_A,i ≈ r_L (agent i) and w_L,i ≈ r_i (load), and the copies are coupling
-# constraints with their own multipliers: w_A,i,k − r_L,k = 0, w_L,i,k − r_i,k = 0. At an ADMM
-# fixed point these hold and the multipliers carry the missing cross-sensitivities.
+# dynamics. So with team.position_copies each body gets copies of the positions its dynamics
+# need as extra controls, w_A,i ≈ r_L (agent i) and w_L,i ≈ r_i (load), and the copies are
+# coupling constraints with their own multipliers: w_A,i,k − r_L,k = 0, w_L,i,k − r_i,k = 0.
+# At an ADMM fixed point these hold and the multipliers carry the missing cross-sensitivities.
 
 def copy_width(team: tm.Team) -> int:
     """Copy entries appended to each agent's control (d with team.position_copies in the
@@ -98,7 +106,6 @@ def copy_rows(team: tm.Team, i, x_agent, u_agent, x_load, u_load):
     nuL, nu, d = team.load.nu, team.agent.nu, team.dim
     w_load = jax.lax.dynamic_slice_in_dim(u_load, nuL + i * d, d)
     return jnp.concatenate([u_agent[nu:] - x_load[:d], w_load - x_agent[:d]])
-INEQUALITIES = ("agents_ineq", "agents_ineq_N", "load_ineq", "load_ineq_N")
 
 
 def constraint_values(team: tm.Team, data: tm.TeamData, XL, UL, XA, UA) -> Duals:
@@ -335,7 +342,7 @@ def presolve_load(team: tm.Team, data: tm.TeamData, UL0, UA0, max_outer_iteratio
                        data.x0_load, UL0, auglag.Settings(constraint_tolerance=1e-6),
                        max_outer_iterations, 100)
     d, nu_act = team.dim, team.agent.n_act
-    v0 = 7 if team.agent.nx == 13 else d
+    v0 = 7 if isinstance(team.agent, Quadrotor) else d  # first velocity entry
     XA = jnp.broadcast_to(data.x0_agents[:, None], (team.num_agents,) + (pre.X.shape[0],
                                                                        team.agent.nx))
     XA = XA.at[:, :, :d].set(pre.X[None, :, :d] + offsets[:, None])
@@ -479,8 +486,8 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
     """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu).
 
     X0: None (the first subproblems see the joint rollout of the initial controls) or
-    (XL0: (N, nxL), XA0: (b, N, nx)) initial trajectories seen instead (e.g.
-    `team.formation_path`); the initial controls remain the subproblems' warm starts.
+    (XL0: (N, nxL), XA0: (b, N, nx)) initial trajectories seen instead; the initial controls
+    remain the subproblems' warm starts.
     presolve: start from `presolve_load` (the load solved alone, the agents in formation around it).
     """
     if presolve:

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxadmm import costs, integrators
+from jaxadmm import costs, integrators, trim
 from jaxadmm import environment as envm
 from jaxadmm.body_problem import BodyData, BodyProblem
 from jaxadmm.models import (Body, PointMass, Quadrotor, default_gravity, double_integrator,
@@ -219,28 +219,6 @@ def simulate(team: Team, data: TeamData, UL, UA):
     return XL, XA
 
 
-def formation_path(team: Team, data: TeamData):
-    """The team translated rigidly from its start to its goal along a smoothstep profile
-    s(τ) = 3τ² − 2τ³ (at rest at both ends), attitudes and formation as at the start.
-
-    -> XL: (N, nxL), XA: (b, N, nx): trajectories, not a rollout of any control.
-    """
-    d = team.dim
-    N = data.load.cost.x_ref.shape[0]
-    tau = jnp.linspace(0.0, 1.0, N, dtype=data.x0_load.dtype)
-    s, ds = 3 * tau**2 - 2 * tau**3, 6 * tau * (1 - tau)
-    horizon = data.load.dt * (N - 1)
-    shift = data.load.cost.x_ref[-1, :d] - data.x0_load[:d]
-    pos, vel = s[:, None] * shift, (ds / horizon)[:, None] * shift
-
-    def moved(x0, v_start):
-        X = jnp.tile(x0, (N, 1)).at[:, :d].add(pos)
-        return X.at[:, v_start:v_start + d].set(vel)
-
-    v_agent = 7 if isinstance(team.agent, Quadrotor) else d
-    return moved(data.x0_load, d), jax.vmap(lambda x: moved(x, v_agent))(data.x0_agents)
-
-
 def team_cost(team: Team, data: TeamData, XL, UL, XA, UA):
     """Σ over bodies of each body's own cost. -> ()."""
     lc = team.load_problem.cost(data.load, XL, UL)
@@ -363,8 +341,6 @@ def from_config(config):
     # hover trim (controls and quadrotor attitudes holding every body still)
     hover = None
     if p["hover_reference"] or so["initial_guess"] == "trim":
-        from jaxadmm import trim
-
         hover = trim.hover_trim(team, agent_params, load_params, offsets, masses, lo["mass"],
                                 gravity)
     attitudes = hover.attitudes if (hover is not None and p["hover_reference"]) \

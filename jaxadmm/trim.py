@@ -88,6 +88,11 @@ def _residual(team, agent_params, load_params, positions, load_position, theta):
     return jnp.concatenate([fl[d:], acc.reshape(-1)])
 
 
+# compiled once per team structure (the arrays are arguments, so new numbers do not recompile)
+_residual_jit = jax.jit(_residual, static_argnums=0)
+_jacobian_jit = jax.jit(jax.jacfwd(_residual, argnums=5), static_argnums=0)
+
+
 def static_estimate(team, agent_masses, load_mass, offsets, gravity):
     """θ of the static estimate (level agents, minimum-norm tensions). -> (b·(n_act+n_tilt+1),)."""
     quad, n_act, n_tilt = _layout(team)
@@ -116,8 +121,8 @@ def hover_trim(team, agent_params, load_params, offsets, agent_masses, load_mass
     ap, lp = f64(agent_params), f64(load_params)
     positions = jnp.asarray(offsets, jnp.float64)
     origin = jnp.zeros(team.dim, jnp.float64)
-    fn = jax.jit(lambda th: _residual(team, ap, lp, positions, origin, th))
-    jac = jax.jit(jax.jacfwd(fn))
+    fn = lambda th: _residual_jit(team, ap, lp, positions, origin, th)
+    jac = lambda th: _jacobian_jit(team, ap, lp, positions, origin, th)
     theta = static_estimate(team, agent_masses, load_mass, np.asarray(offsets), gravity)
     it = 0
     r = np.asarray(fn(jnp.asarray(theta)))
