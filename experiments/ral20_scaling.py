@@ -50,13 +50,14 @@ def run(teams, methods, repeats, overrides=()):
 
 
 def table(rows) -> str:
-    lines = ["| L | method | status | outer it. | cost | max viol. | solve [s] | compile [s] | "
-             "paper [s] |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| L | method | status | outer it. | cost | max viol. | worst limit | solve [s] | "
+             "compile [s] | paper [s] |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = PAPER.get(r["L"])
         ref = "" if paper is None else f"{paper[0] if r['method'] == 'joint' else paper[1]:g}"
         lines.append(f"| {r['L']} | {r['method']} | {r['status']} | {r['outer']} | "
-                     f"{r['cost']:.4f} | {r['violation']:.1e} | {r['solve_s']:.3f} | "
+                     f"{r['cost']:.4f} | {r['violation']:.1e} | {r['worst_constraint']:.1e} | "
+                     f"{r['solve_s']:.3f} | "
                      f"{r['compile_s']:.1f} | {ref} |")
     return "\n".join(lines)
 

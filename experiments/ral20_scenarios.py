@@ -22,7 +22,7 @@ SCENARIOS = {
     "slot": ("ral20_slot", {"joint": "4.0 s", "admm-parallel": "2.0 s"}),
 }
 METHODS = ("admm", "admm-parallel", "joint")
-QUICK = ["problem.knots=26", "waypoint.knot=13", "solver.constraint_tolerance=1e-3"]
+QUICK = ["problem.knots=26", "waypoint.knot=13"]
 
 
 def run(scenarios, methods, repeats, out: pathlib.Path, overrides=()):

@@ -67,5 +67,5 @@ def test_ral20_scenarios_quick(tmp_path):
     import ral20_scenarios
 
     rows = ral20_scenarios.main(["--quick", "--out", str(tmp_path)])
-    assert rows[0]["status"] == "converged" and rows[0]["worst_limit"] <= 1e-3
+    assert rows[0]["status"] == "converged" and rows[0]["worst_limit"] <= 1e-4
     assert (tmp_path / "doorway" / "admm" / "summary.json").exists()

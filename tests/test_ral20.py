@@ -12,7 +12,7 @@ from jaxadmm import io, verify
 from conftest import CONFIGS
 import reference_sim
 
-SMALL_DOORWAY = ["problem.knots=26", "waypoint.knot=13", "solver.constraint_tolerance=1e-3"]
+SMALL_DOORWAY = ["problem.knots=26", "waypoint.knot=13"]
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +26,8 @@ def doorway(tmp_path_factory):
 def test_small_doorway_admm_converges_and_every_constraint_holds(doorway):
     config, sol, out = doorway
     assert sol.converged, sol.status
-    assert sol.max_violation <= 1e-3
-    report = verify.check_limits(sol, tolerance=1e-3)
+    assert sol.max_violation <= 1e-4
+    report = verify.check_limits(sol, tolerance=1e-4)
     assert report["ok"], report
     expected = {"thrust_max", "thrust_min", "floor", "ceiling", "vertical_cylinders",
                 "separation", "tension", "load_goal"}
@@ -47,10 +47,11 @@ def test_small_doorway_is_physically_consistent(doorway):
     arrays, summary = io.load_result(out)
     sim = reference_sim.resimulate(arrays, summary["model"])
     # the load's cable directions come from copies of the quadrotor positions that agree
-    # with them to the constraint tolerance (1e-3 here); integrated over the horizon this
-    # leaves centimetres (the full doorway at 1e-4: see the README)
-    assert sim["max_state_error"] < 5e-2  # measured 0.039 m at the 1e-3 tolerance
-    assert sim["cable_length_error"].max() < 1e-3
+    # with them to the constraint tolerance (1e-4); integrated over the horizon this leaves
+    # millimetres in the load (see the README)
+    assert sim["max_state_error"] < 1e-2
+    assert sim["agent_state_error"] < 1e-3
+    assert sim["cable_length_error"].max() < 1e-4
     np.testing.assert_allclose(arrays["load_controls"].T, arrays["agent_controls"][:, :, 4],
                                atol=2e-3)
 
