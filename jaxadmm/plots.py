@@ -22,8 +22,25 @@ def _save(fig, path):
     atomic_write_bytes(pathlib.Path(path), lambda f: f.write(buf.getvalue()))
 
 
+def _obstacles(ax, config, view):
+    """Cylinders seen end-on in this view (vertical ones from the top, horizontal ones from
+    the side): the obstacle filled, its clearance for the agents dashed."""
+    if config is None:
+        return
+    ob = config.obstacles
+    key = "vertical" if view == "top" else "horizontal"
+    clearance = ob["inflation_scale"] * config.agent["radius"] + ob["inflation_margin"]
+    for a, b, r in ob[key] or []:
+        ax.add_patch(plt.Circle((a, b), r, color="0.6", alpha=0.6, lw=0))
+        ax.add_patch(plt.Circle((a, b), r + clearance, fill=False, ls="--", color="0.5", lw=0.8))
+    for name in ("floor", "ceiling"):
+        z = config.limits[name]
+        if view == "side" and z is not None:
+            ax.axhline(z, color="0.4", lw=0.8, ls="-.")
+
+
 def trajectories_figure(solution, path):
-    """Top (x-y) and side (x-z) views of start, goal and every body's path."""
+    """Top (x-y) and side (x-z) views of start, goal, obstacles and every body's path."""
     d = solution.load_states.shape[1] // 2
     views = [(0, 1, "x [m]", "y [m]", "top"), (0, 2, "x [m]", "z [m]", "side")] if d == 3 \
         else [(0, 1, "x [m]", "height [m]", "side")]
@@ -37,6 +54,8 @@ def trajectories_figure(solution, path):
             ax.plot(X[:, i], X[:, j], "-", color=colors[a % 10], label=f"agent {a + 1}")
             for k in (0, -1):
                 ax.plot([X[k, i], L[k, i]], [X[k, j], L[k, j]], ":", color=colors[a % 10])
+        if d == 3:
+            _obstacles(ax, getattr(solution, "config", None), title)
         ax.plot(L[0, i], L[0, j], "gs", ms=8, label="start")
         ax.plot(L[-1, i], L[-1, j], "r*", ms=11, label="end")
         ax.set_xlabel(xl)

@@ -66,7 +66,8 @@ class Solution:
             "model": model_summary(self.config),
             "config": self.config.name,
             "obstacles": obstacle_summary(self.config),
-            "limits": {k: v for k, v in self.config.limits.items() if v not in (None, False)},
+            "limits": {k: v for k, v in self.config.limits.items()
+                       if v is not None and v is not False},
         }
 
     def config_goal(self):
