@@ -53,11 +53,15 @@ def unconstrained():
 
 @pytest.fixture(scope="module")
 def constrained(unconstrained):
-    """The joint solve with every limit, warm-started from the unconstrained solution."""
+    """The joint solve with every limit, warm-started from the unconstrained solution with
+    slack (negative) tensions on a few steps, so the guess violates the taut-cable rows too."""
     c = config(LIMITS)
     team, data, _ = tm.from_config(c)
-    sol, XL, UL, XA, UA = joint.solve(team, data, jnp.asarray(unconstrained.load_controls),
-                                      jnp.asarray(unconstrained.agent_controls),
+    UL0 = unconstrained.load_controls.copy()
+    UA0 = unconstrained.agent_controls.copy()
+    UL0[3:6] = -0.5
+    UA0[:, 3:6, 3] = -0.5
+    sol, XL, UL, XA, UA = joint.solve(team, data, jnp.asarray(UL0), jnp.asarray(UA0),
                                       solver.joint_settings(c), max_outer_iterations=40,
                                       inner_max_iterations=200)
     cost = float(tm.team_cost(team, data, XL, UL, XA, UA))
