@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("solve", help="solve a team problem (default: the built-in 3-quadrotor "
                        "experiment)")
     s.add_argument("config", nargs="?", help="TOML config (default: built-in r19_3quad)")
-    s.add_argument("--method", choices=("admm", "admm-parallel", "joint"))
+    s.add_argument("--method", choices=("admm", "admm-parallel", "joint", "rounds"))
     s.add_argument("--out", help="output directory (default runs/<config name>/)")
     s.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value (repeatable)")

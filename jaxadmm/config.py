@@ -21,7 +21,7 @@ from jaxadmm.integrators import INTEGRATORS
 from jaxadmm.models import CABLE_MODELS
 
 AGENTS = ("quadrotor", "double_integrator")
-METHODS = ("admm", "admm-parallel", "joint")
+METHODS = ("admm", "admm-parallel", "joint", "rounds")
 GUESSES = ("static", "hover", "constant", "uniform", "trim")
 FORMATION_PRESETS = ("ral20",)
 PENALTY_SCHEDULES = ("geometric", "adaptive")
@@ -129,6 +129,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "position_copies": F("bool", False,
                              doc="tension-model ADMM: each body optimises copies of the other "
                                  "cable ends' positions, tied by coupling constraints"),
+        "max_rounds": F("int", 3, low=1, high=1000,
+                        doc="method 'rounds' (RAL20's variant): communication rounds"),
         "presolve": F("bool", False, doc="ADMM starts from the load solved alone, the agents "
                                          "carried around it in formation (RAL20)"),
         "joint_penalty_initial": F("float", 1.0, **POS, doc="joint AL-iLQR: first penalty"),

@@ -14,7 +14,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from jaxadmm import admm, auglag, ilqr, joint
+from jaxadmm import admm, auglag, ilqr, joint, rounds
 from jaxadmm import team as tm
 from jaxadmm.config import METHODS, Config, ConfigError, from_dict
 from jaxadmm.status import Status
@@ -172,6 +172,16 @@ def solve(config: Config, method: str | None = None, progress: bool = False) -> 
         raise ConfigError(f"{config.source}: solver.method: must be one of "
                           f"{', '.join(METHODS)}; got {method!r}")
     team, data, guess = tm.from_config(config)
+    if method == "rounds":
+        s = config.solver
+        settings = joint_settings(config)
+        static = dict(max_rounds=s["max_rounds"], al_iterations=s["max_outer_iterations"],
+                      inner_max_iterations=s["joint_inner_max_iterations"])
+        tol = np.asarray(s["constraint_tolerance"], data.x0_load.dtype)
+        compiled, t_compile = _timed_compile(rounds.solve, team, data, guess.UL, guess.UA,
+                                             settings, tol, **static)
+        sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings, tol)
+        return admm_solution(config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile)
     if method != "joint":
         settings = admm_settings(config)
         static = admm_static(config, method, progress)

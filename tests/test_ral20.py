@@ -65,3 +65,21 @@ def test_point_to_point_config_for_every_team_size(L):
     assert fm["height"] == pytest.approx(np.sqrt(length**2 - radius**2))
     summary = json.loads(json.dumps(jaxadmm.solver.model_summary(config)))
     assert summary["num_agents"] == L and summary["cable_length"] == [length] * L
+
+
+def test_rounds_variant_reports_its_consistency_honestly():
+    """RAL20's variant: each round's subproblems are solved to their own tolerance (the team
+    constraints hold), the agents' motion since the load's solve shrinks round by round, and
+    the status says converged only when that motion is within the tolerance."""
+    config = jaxadmm.load_config(CONFIGS / "ral20_p2p.toml",
+                                 ["problem.knots=26", "solver.max_rounds=4"])
+    sol = jaxadmm.solve(config, "rounds")
+    h = sol.history
+    assert sol.outer_iterations == h["max_violation"].size >= 2
+    assert np.all(h["primal_residual"] <= 1e-3)           # constraints of the subproblems
+    moved = h["dual_residual"]                            # agents' motion per round
+    assert np.all(np.diff(moved) < 0), moved
+    assert sol.converged == (sol.max_violation <= config.solver["constraint_tolerance"])
+    assert sol.max_violation == pytest.approx(max(moved[-1], h["primal_residual"][-1]))
+    report = verify.check_limits(sol, tolerance=1e-3)
+    assert report["ok"], report

@@ -1,0 +1,220 @@
+"""RAL20's distributed variant: every subproblem solved to convergence with its own multipliers,
+a few communication rounds (method "rounds").
+
+Start: `admm.presolve_load` (the load alone, its agents carried in formation). One round:
+
+1. the load, the agents' latest trajectories fixed: min J_L s.t. ‖r_i − r_L‖² = ℓ_i² at every
+   knot (its cable directions toward the fixed agents), its goal and its local constraints;
+   an AL-iLQR solve (`auglag.py`) to convergence with its own multipliers;
+2. every agent at once (one `vmap`), the new load fixed: min J_i s.t. the distance to the load,
+   its cable input equal to the load's (tension γ_A,i = γ_L,i, or force f_A,i = −f_L,i) and
+   its local constraints (separation against the other agents' previous trajectories); AL-iLQR
+   to convergence, its own multipliers;
+3. the round's violation: every team constraint on the new trajectories, and the motion of the
+   agents since the load's solve, max |r_i − r_i^used| (the load's dynamics used the old
+   positions, so this is its physical inconsistency).
+
+Stop when the violation ≤ constraint_tolerance (converged) or after max_rounds (RAL20: 3).
+Nothing but trajectories is communicated; multipliers stay inside each solve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxadmm import admm, auglag
+from jaxadmm import environment as envm
+from jaxadmm import integrators
+from jaxadmm import team as tm
+from jaxadmm.body_problem import BodyData
+from jaxadmm.status import Status
+
+
+class LoadRoundData(NamedTuple):
+    """body: the load's BodyData; lengths: (b,); P: (b, N, d) the agents' positions; env."""
+
+    body: BodyData
+    lengths: jax.Array
+    P: jax.Array
+    env: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadRound:
+    """The load's constrained problem with the agents fixed (an `auglag` problem)."""
+
+    team: tm.Team
+
+    def dynamics(self, d: LoadRoundData, k, x, u):
+        t = self.team
+        w = tm.load_exogenous(t, d.P[:, k])
+        return integrators.discrete_step(t.load, t.integrator, d.body.params, x, u, w, d.body.dt)
+
+    def stage_residual(self, d: LoadRoundData, k, x, u):
+        return self.team.load_problem.stage_residual(d.body, k, x, u)
+
+    def terminal_residual(self, d: LoadRoundData, x):
+        return self.team.load_problem.terminal_residual(d.body, x)
+
+    def _distances(self, d, k, x):
+        delta = d.P[:, k] - x[None, : self.team.dim]
+        return jnp.sum(delta**2, axis=1) - d.lengths**2
+
+    def stage_eq(self, d: LoadRoundData, k, x, u):
+        return self._distances(d, k, x)
+
+    def stage_ineq(self, d: LoadRoundData, k, x, u):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), x.dtype)
+        return envm.load_stage(t.limits, d.env, t.load, k, x, u)
+
+    def terminal_eq(self, d: LoadRoundData, x):
+        t = self.team
+        parts = [self._distances(d, -1, x)]
+        if t.load_has_goal:
+            parts.append(x - d.body.cost.x_ref[-1])
+        return jnp.concatenate(parts)
+
+    def terminal_ineq(self, d: LoadRoundData, x):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), x.dtype)
+        return envm.load_terminal(t.limits, d.env, t.load, x)
+
+
+class AgentRoundData(NamedTuple):
+    """body: its BodyData; index, length: (); XL: (N, nxL) the load; cable: (N-1, w) the cable
+    input it must carry; others: (b, N, d) every agent's previous positions; env."""
+
+    body: BodyData
+    index: jax.Array
+    length: jax.Array
+    XL: jax.Array
+    cable: jax.Array
+    others: jax.Array
+    env: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentRound:
+    """Agent i's constrained problem with the load fixed (an `auglag` problem)."""
+
+    team: tm.Team
+
+    def dynamics(self, d: AgentRoundData, k, x, u):
+        t = self.team
+        w = tm.agent_exogenous(t, d.XL[k])
+        return integrators.discrete_step(t.agent, t.integrator, d.body.params, x, u, w, d.body.dt)
+
+    def stage_residual(self, d: AgentRoundData, k, x, u):
+        return self.team.agent_problem.stage_residual(d.body, k, x, u)
+
+    def terminal_residual(self, d: AgentRoundData, x):
+        return self.team.agent_problem.terminal_residual(d.body, x)
+
+    def stage_eq(self, d: AgentRoundData, k, x, u):
+        t = self.team
+        return jnp.concatenate([u[t.agent.n_act:] - d.cable[k],
+                                tm.distance_constraint(t, d.length, x, d.XL[k])[None]])
+
+    def stage_ineq(self, d: AgentRoundData, k, x, u):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), x.dtype)
+        return envm.agent_stage(t.limits, d.env, t.agent, k, x, u, d.index, d.others[:, k])
+
+    def terminal_eq(self, d: AgentRoundData, x):
+        t = self.team
+        parts = [tm.distance_constraint(t, d.length, x, d.XL[-1])[None]]
+        if t.terminal_goal:
+            parts.append(x - d.body.cost.x_ref[-1])
+        return jnp.concatenate(parts)
+
+    def terminal_ineq(self, d: AgentRoundData, x):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), x.dtype)
+        return envm.agent_terminal(t.limits, d.env, t.agent, x, d.index, d.others[:, -1])
+
+
+def agent_cable_inputs(team: tm.Team, UL):
+    """The cable input each agent must carry from the load's controls UL: (N-1, nuL).
+    -> (b, N-1, w): the tension, or minus the force on the load."""
+    n = UL.shape[0]
+    if team.cable_model == "tension":
+        return UL.T[:, :, None]
+    return -jnp.transpose(UL.reshape(n, team.num_agents, team.dim), (1, 0, 2))
+
+
+class _State(NamedTuple):
+    XL: jax.Array
+    UL: jax.Array
+    XA: jax.Array
+    UA: jax.Array
+    violation: jax.Array
+    round: jax.Array
+    status: jax.Array
+    history: admm.History
+
+
+@functools.partial(jax.jit, static_argnames=("team", "max_rounds", "al_iterations",
+                                             "inner_max_iterations"))
+def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: auglag.Settings,
+          constraint_tolerance, max_rounds: int = 3, al_iterations: int = 20,
+          inner_max_iterations: int = 100) -> admm.Solution:
+    """The rounds from the initial controls (the presolve first). -> `admm.Solution` (lam and
+    mu are zeros: the multipliers live inside each subproblem solve)."""
+    (XL0, XA0), UL0, UA0 = admm.presolve_load(team, data, UL0, UA0)
+    dtype = XL0.dtype
+    b, d = team.num_agents, team.dim
+    nan = jnp.full((max_rounds,), jnp.nan, dtype)
+    hist = admm.History(nan, nan, nan, nan, nan, nan, jnp.zeros((max_rounds,), jnp.int32))
+    init = _State(XL0, UL0, XA0, UA0, jnp.asarray(jnp.inf, dtype), jnp.int32(0),
+                  jnp.int32(Status.RUNNING), hist)
+    bcast = lambda a: jnp.broadcast_to(a, (b,) + a.shape)
+
+    def cond(s):
+        return (s.status == Status.RUNNING) & (s.round < max_rounds)
+
+    def body(s: _State):
+        P = s.XA[:, :, :d]
+        L = auglag.solve(LoadRound(team), LoadRoundData(data.load, data.cable_length, P,
+                                                        data.env),
+                         data.x0_load, s.UL, settings, al_iterations, inner_max_iterations)
+        agent_data = AgentRoundData(data.agents, jnp.arange(b), data.cable_length, bcast(L.X),
+                                    agent_cable_inputs(team, L.U), bcast(P),
+                                    jax.tree.map(bcast, data.env))
+        A = jax.vmap(lambda dd, x0, U0: auglag.solve(
+            AgentRound(team), dd, x0, U0, settings, al_iterations, inner_max_iterations))(
+            agent_data, data.x0_agents, s.UA)
+        c = admm.constraint_values(team, data, L.X, L.U, A.X, A.U)
+        moved = jnp.max(jnp.abs(A.X[:, :, :d] - P))
+        violation = jnp.maximum(admm.max_violation(c), moved)
+        cost = tm.team_cost(team, data, L.X, L.U, A.X, A.U)
+        failed = (L.status == Status.NONFINITE) | jnp.any(A.status == Status.NONFINITE) | \
+            ~jnp.isfinite(cost)
+        status = jnp.where(violation <= constraint_tolerance, Status.CONVERGED, Status.RUNNING)
+        status = jnp.where(failed, Status.NONFINITE, status).astype(jnp.int32)
+        i, h = s.round, s.history
+        length_err = jnp.max(tm.cable_length_error(team, data, L.X, A.X))
+        history = admm.History(
+            h.max_violation.at[i].set(violation), h.cost.at[i].set(cost),
+            h.penalty.at[i].set(jnp.nan), h.primal_residual.at[i].set(admm.max_violation(c)),
+            h.dual_residual.at[i].set(moved), h.cable_length_error.at[i].set(length_err),
+            h.inner_iterations.at[i].set(L.inner_iterations + jnp.max(A.inner_iterations)))
+        return _State(L.X, L.U, A.X, A.U, violation, i + 1, status, history)
+
+    s = lax.while_loop(cond, body, init)
+    status = jnp.where(s.status == Status.RUNNING, Status.MAX_ITERATIONS, s.status)
+    cost = tm.team_cost(team, data, s.XL, s.UL, s.XA, s.UA)
+    length_err = jnp.max(tm.cable_length_error(team, data, s.XL, s.XA))
+    zero = jnp.zeros((), dtype)
+    return admm.Solution(s.XL, s.UL, s.XA, s.UA, cost, s.violation, length_err, s.violation,
+                         zero, status.astype(jnp.int32), s.round, None, None, s.history, None)
