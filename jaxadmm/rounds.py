@@ -46,21 +46,15 @@ class LoadRoundData(NamedTuple):
 
 
 @dataclasses.dataclass(frozen=True)
-class LoadRound:
-    """The load's constrained problem with the agents fixed (an `auglag` problem)."""
-
-    team: tm.Team
+class LoadRound(admm.LoadAlone):
+    """The load's constrained problem with the agents fixed (an `auglag` problem): the costs,
+    local constraints and goal of `admm.LoadAlone`, the cable directions toward the fixed
+    agents, and the distances to them as equality constraints."""
 
     def dynamics(self, d: LoadRoundData, k, x, u):
         t = self.team
         w = tm.load_exogenous(t, d.P[:, k])
         return integrators.discrete_step(t.load, t.integrator, d.body.params, x, u, w, d.body.dt)
-
-    def stage_residual(self, d: LoadRoundData, k, x, u):
-        return self.team.load_problem.stage_residual(d.body, k, x, u)
-
-    def terminal_residual(self, d: LoadRoundData, x):
-        return self.team.load_problem.terminal_residual(d.body, x)
 
     def _distances(self, d, k, x):
         delta = d.P[:, k] - x[None, : self.team.dim]
@@ -69,24 +63,8 @@ class LoadRound:
     def stage_eq(self, d: LoadRoundData, k, x, u):
         return self._distances(d, k, x)
 
-    def stage_ineq(self, d: LoadRoundData, k, x, u):
-        t = self.team
-        if not t.limits.any:
-            return jnp.zeros((0,), x.dtype)
-        return envm.load_stage(t.limits, d.env, t.load, k, x, u)
-
     def terminal_eq(self, d: LoadRoundData, x):
-        t = self.team
-        parts = [self._distances(d, -1, x)]
-        if t.load_has_goal:
-            parts.append(x - d.body.cost.x_ref[-1])
-        return jnp.concatenate(parts)
-
-    def terminal_ineq(self, d: LoadRoundData, x):
-        t = self.team
-        if not t.limits.any:
-            return jnp.zeros((0,), x.dtype)
-        return envm.load_terminal(t.limits, d.env, t.load, x)
+        return jnp.concatenate([self._distances(d, -1, x), super().terminal_eq(d, x)])
 
 
 class AgentRoundData(NamedTuple):
