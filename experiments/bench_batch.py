@@ -52,7 +52,7 @@ def loop_solves(configs, method="admm"):
         sol = jax.block_until_ready(compiled(data, guess.UL, guess.UA, settings))
         dt = time.perf_counter() - t0
         out.append(dict(time_s=dt, converged=int(sol.status) == Status.CONVERGED,
-                        status=int(sol.status), XA=np.asarray(sol.XA),
+                        status=int(sol.status), XA=np.asarray(sol.XA), cost=float(sol.cost),
                         outer=int(sol.outer_iterations)))
     return out, t_compile
 

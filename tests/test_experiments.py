@@ -69,3 +69,17 @@ def test_ral20_scenarios_quick(tmp_path):
     rows = ral20_scenarios.main(["--quick", "--out", str(tmp_path)])
     assert rows[0]["status"] == "converged" and rows[0]["worst_limit"] <= 1e-4
     assert (tmp_path / "doorway" / "admm" / "summary.json").exists()
+
+
+def test_bench_quick():
+    import bench
+
+    rows = bench.main(["--quick"])
+    methods = [r["method"] for r in rows]
+    assert methods[-3:] == ["jaxadmm joint (loop)", "jaxadmm admm (loop)",
+                            "jaxadmm admm (batch 2)"]
+    assert all(r["problems_per_s"] > 0 for r in rows)
+    joint = rows[-3]
+    assert joint["success"] == 1.0
+    if methods[0] == "casadi+ipopt (loop)":  # the joint solve reaches Ipopt's cost or better
+        assert joint["median_cost_gap"] < 0.05
