@@ -213,6 +213,12 @@ class Config:
     def dt(self) -> float:
         return self.problem["horizon"] / (self.problem["knots"] - 1)
 
+    def clearance(self, body: str) -> float:
+        """How far the body ("agent" or "load") keeps its centre off an obstacle's surface:
+        obstacles.inflation_scale × its radius + obstacles.inflation_margin."""
+        ob = self.obstacles
+        return ob["inflation_scale"] * getattr(self, body)["radius"] + ob["inflation_margin"]
+
     def to_dict(self) -> dict:
         """Plain nested dict (copies); `from_dict(config.to_dict())` gives the same config."""
         return {s: copy.deepcopy(dict(getattr(self, s))) for s in SCHEMA}

@@ -29,7 +29,7 @@ def _obstacles(ax, config, view):
         return
     ob = config.obstacles
     key = "vertical" if view == "top" else "horizontal"
-    clearance = ob["inflation_scale"] * config.agent["radius"] + ob["inflation_margin"]
+    clearance = config.clearance("agent")
     for a, b, r in ob[key] or []:
         ax.add_patch(plt.Circle((a, b), r, color="0.6", alpha=0.6, lw=0))
         ax.add_patch(plt.Circle((a, b), r + clearance, fill=False, ls="--", color="0.5", lw=0.8))

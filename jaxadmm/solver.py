@@ -108,9 +108,8 @@ def obstacle_summary(config: Config) -> list:
     """The `obstacles` list of summary.json (the viewer draws them): cylinders with their own
     radius and the clearance each kind of body keeps."""
     ob = config.obstacles
-    clearance = lambda r: ob["inflation_scale"] * r + ob["inflation_margin"]
-    extra = {"agent_clearance": clearance(config.agent["radius"]),
-             "load_clearance": clearance(config.load["radius"])}
+    extra = {"agent_clearance": config.clearance("agent"),
+             "load_clearance": config.clearance("load")}
     out = [dict(kind="vertical_cylinder", x=x, y=y, radius=r, **extra)
            for x, y, r in ob["vertical"] or []]
     out += [dict(kind="horizontal_cylinder", x=x, z=z, radius=r, **extra)

@@ -271,15 +271,14 @@ def limits_from_config(config) -> envm.Limits:
 def environment_from_config(config, dtype) -> envm.Environment:
     lim, ob = config.limits, config.obstacles
     val = lambda v, default: default if v is None else v
-    clearance = lambda r: ob["inflation_scale"] * r + ob["inflation_margin"]
     return envm.environment(
         thrust_min=val(lim["thrust_min"], -np.inf), thrust_max=val(lim["thrust_max"], np.inf),
         floor=val(lim["floor"], -np.inf), ceiling=val(lim["ceiling"], np.inf),
         separation=val(lim["separation"], 0.0),
         vertical=np.array(ob["vertical"] or np.zeros((0, 3))),
         horizontal=np.array(ob["horizontal"] or np.zeros((0, 3))),
-        agent_clearance=clearance(config.agent["radius"]),
-        load_clearance=clearance(config.load["radius"]), dtype=dtype)
+        agent_clearance=config.clearance("agent"), load_clearance=config.clearance("load"),
+        dtype=dtype)
 
 
 def _waypoints(config, N):
