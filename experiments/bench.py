@@ -6,6 +6,8 @@ without casadi). Problems per second (compiled calls only, compile apart), succe
 cost gap to Ipopt on the problems both solved.
 
     python experiments/bench.py                         # loop 32 problems, batches 1 16 256
+                                                        # (64 lanes; the largest batch with
+                                                        # both schedulers)
     python experiments/bench.py --loop 64 --sizes 1 16 256 1024
     python experiments/bench.py --quick                 # 2 problems, batch of 2 (tests)
 
@@ -112,22 +114,28 @@ def main(argv=None):
     rows.append(summarise("jaxadmm admm (loop)", admm_rows, ipopt, admm_compile))
     base_pps = rows[0]["problems_per_s"]
     for m in args.sizes:
-        r = batch.solve_batch(config, m, seed=args.seed, chunk_size=min(m, 256),
-                              progress=False)
-        brow = [dict(time_s=r.solve_time_s / m, converged=s.converged, cost=s.cost)
-                for s in r.solutions]
-        # the cost gap over the problems Ipopt also solved (the first `loop` of them)
-        rows.append(summarise(f"jaxadmm admm (batch {m})", brow, ipopt, r.compile_time_s))
+        # the default 64 lanes; the largest batch with both schedulers
+        for scheduler in ("chunks", "refill") if m == max(args.sizes) else ("chunks",):
+            r = batch.solve_batch(config, m, seed=args.seed, progress=False,
+                                  scheduler=scheduler)
+            brow = [dict(time_s=r.solve_time_s / m, converged=s.converged, cost=s.cost)
+                    for s in r.solutions]
+            # the cost gap over the problems Ipopt also solved (the first `loop` of them)
+            name = f"jaxadmm admm (batch {m}, {scheduler})"
+            rows.append(summarise(name, brow, ipopt, r.compile_time_s,
+                                  extra=dict(lane_utilisation=r.lane_utilisation)))
     for r in rows:
         r["ratio_vs_first"] = r["problems_per_s"] / base_pps
     print(f"{M} formations (seed {args.seed}); loops over the first {args.loop}; ratio: "
           f"problems/s over the first row's")
-    print(f"{'method':<26} {'problems':>8} {'problems/s':>10} {'ratio':>6} {'success':>7} "
-          f"{'cost gap vs ipopt':>17} {'compile s':>9}")
+    print(f"{'method':<36} {'problems':>8} {'problems/s':>10} {'ratio':>6} {'success':>7} "
+          f"{'cost gap vs ipopt':>17} {'compile s':>9} {'lanes busy':>10}")
     for r in rows:
-        print(f"{r['method']:<26} {r['problems']:>8} {r['problems_per_s']:>10.2f} "
+        busy = r.get("lane_utilisation")
+        print(f"{r['method']:<36} {r['problems']:>8} {r['problems_per_s']:>10.2f} "
               f"{r['ratio_vs_first']:>6.2f} {r['success']:>7.2f} "
-              f"{r['median_cost_gap']:>+17.2%} {r['compile_s']:>9.1f}")
+              f"{r['median_cost_gap']:>+17.2%} {r['compile_s']:>9.1f} "
+              f"{'' if busy is None else f'{busy:.0%}':>10}")
     dump_rows(args.json, rows)
     return rows
 

@@ -415,7 +415,12 @@ class Solution(NamedTuple):
     iterates: Any
 
 
-class _State(NamedTuple):
+class State(NamedTuple):
+    """The ADMM iterate between outer iterations (`init`, `step`, `finish`): the trajectories
+    XL: (N, nxL), UL, XA: (b, N, nx), UA (ADMM controls, copies included), the Duals lam and
+    mu, the last primal and dual residuals, penalty changes, outer iterations done, status
+    (RUNNING until a stop), the preallocated History and the stored iterates (or None)."""
+
     XL: jax.Array
     UL: jax.Array
     XA: jax.Array
@@ -476,19 +481,17 @@ def solve_load(team, data, XA, UA, lam, mu, UL, settings, cap, inner_max_iterati
                       inner_max_iterations, cap)
 
 
-@functools.partial(jax.jit, static_argnames=("team", "order", "schedule", "max_outer_iterations",
-                                             "inner_max_iterations", "store_iterates",
-                                             "progress", "presolve"))
-def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Settings(),
-          order: str = "load_first", schedule: str = "geometric", max_outer_iterations: int = 30,
-          inner_max_iterations: int = 100, store_iterates: bool = False,
-          progress: bool = False, X0=None, presolve: bool = False) -> Solution:
-    """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu).
+def init(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Settings(),
+         max_outer_iterations: int = 30, store_iterates: bool = False, X0=None,
+         presolve: bool = False) -> State:
+    """The state before the first outer iteration, from the initial controls UL0: (N-1, nuL),
+    UA0: (b, N-1, nu).
 
     X0: None (the first subproblems see the joint rollout of the initial controls) or
     (XL0: (N, nxL), XA0: (b, N, nx)) initial trajectories seen instead; the initial controls
     remain the subproblems' warm starts.
     presolve: start from `presolve_load` (the load solved alone, the agents in formation around it).
+    max_outer_iterations (static) sizes the histories.
     """
     if presolve:
         X0, UL0, UA0 = presolve_load(team, data, UL0, UA0)
@@ -504,77 +507,84 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
     if store_iterates:
         iterates = (jnp.zeros((max_outer_iterations,) + XL0.shape, dtype),
                     jnp.zeros((max_outer_iterations,) + XA0.shape, dtype))
-    init = _State(XL0, UL0, XA0, UA0, lam0, mu0, max_violation(c0), jnp.asarray(jnp.inf, dtype),
-                  jnp.int32(0), jnp.int32(0), jnp.int32(Status.RUNNING), hist, iterates)
+    return State(XL0, UL0, XA0, UA0, lam0, mu0, max_violation(c0), jnp.asarray(jnp.inf, dtype),
+                 jnp.int32(0), jnp.int32(0), jnp.int32(Status.RUNNING), hist, iterates)
 
-    def cond(s):
-        return (s.status == Status.RUNNING) & (s.outer < max_outer_iterations)
 
-    def body(s: _State):
-        cap = jnp.where(s.outer == 0, settings.inner_first_iterations, settings.inner_iterations)
-        args = (settings, cap, inner_max_iterations)
-        if order == "load_first":
-            L = solve_load(team, data, s.XA, s.UA, s.lam, s.mu, s.UL, *args)
-            A = solve_agents(team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args)
-            c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
-        else:
-            A = solve_agents(team, data, s.XL, s.UL, s.XA, s.lam, s.mu, s.UA, *args)
-            L = solve_load(team, data, A.X, A.U, s.lam, s.mu, s.UL, *args)
-            c_half = constraint_values(team, data, s.XL, s.UL, A.X, A.U)
-        c = constraint_values(team, data, L.X, L.U, A.X, A.U)
-        primal = max_violation(c)
-        dual = dual_residual(s.mu, c, c_half)
-        lam = update_multipliers(s.lam, s.mu, c, settings.lambda_max)
-        lam_scale = jnp.maximum(1.0, max_abs(lam))
-        if schedule == "geometric":
-            factor = settings.penalty_scaling
-            changes = s.changes
-        else:
-            allowed = s.changes < settings.max_penalty_changes
-            grow = allowed & (primal > settings.balance * dual / lam_scale)
-            shrink = allowed & ~grow & (dual / lam_scale > settings.balance * primal)
-            factor = jnp.where(grow, settings.adapt_factor,
-                               jnp.where(shrink, 1.0 / settings.adapt_factor, 1.0))
-            changes = s.changes + (grow | shrink).astype(jnp.int32)
-        mu = jax.tree.map(lambda m: jnp.minimum(m * factor, settings.penalty_max), s.mu)
+def running(s: State):
+    """Whether another outer iteration is due: status RUNNING and below the cap (the length
+    of the histories). -> () bool."""
+    return (s.status == Status.RUNNING) & (s.outer < s.history.cost.shape[0])
 
-        ul, ua = model_controls(team, L.U, A.U)
-        cost = tm.team_cost(team, data, L.X, ul, A.X, ua)
-        # a subproblem whose line search failed did not move: its zero dual residual is no
-        # evidence of convergence
-        inner_failed = (L.status == Status.LINE_SEARCH_FAILED) | \
-            jnp.any(A.status == Status.LINE_SEARCH_FAILED)
-        inner_nonfinite = (L.status == Status.NONFINITE) | jnp.any(A.status == Status.NONFINITE)
-        finite = jnp.isfinite(cost) & jnp.isfinite(primal) & jnp.isfinite(dual) & \
-            ~inner_nonfinite
-        done = (primal <= settings.constraint_tolerance) & \
-            (dual <= settings.dual_tolerance * lam_scale) & ~inner_failed
-        status = jnp.where(done, Status.CONVERGED, Status.RUNNING)
-        status = jnp.where(finite, status, Status.NONFINITE).astype(jnp.int32)
-        keep = finite
-        pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)
-        i = s.outer
-        h = s.history
-        length_err = jnp.max(tm.cable_length_error(team, data, L.X, A.X))
-        history = History(
-            h.max_violation.at[i].set(primal), h.cost.at[i].set(cost),
-            h.penalty.at[i].set(max_abs(s.mu)), h.primal_residual.at[i].set(primal),
-            h.dual_residual.at[i].set(dual), h.cable_length_error.at[i].set(length_err),
-            h.inner_iterations.at[i].set(L.iterations + jnp.max(A.iterations)),
-        )
-        its = s.iterates
-        if store_iterates:
-            its = (its[0].at[i].set(L.X), its[1].at[i].set(A.X))
-        if progress:
-            jax.debug.callback(_emit, i, primal, dual, cost, max_abs(s.mu), L.X, A.X)
-        new = _State(L.X, L.U, A.X, A.U, lam, mu, primal, dual, changes, i + 1, status, history,
-                     its)
-        kept = pick((new.XL, new.UL, new.XA, new.UA, new.lam, new.mu),
-                    (s.XL, s.UL, s.XA, s.UA, s.lam, s.mu))
-        return new._replace(XL=kept[0], UL=kept[1], XA=kept[2], UA=kept[3], lam=kept[4],
-                            mu=kept[5])
 
-    s = lax.while_loop(cond, body, init)
+def step(team: tm.Team, data: tm.TeamData, s: State, settings: Settings = Settings(),
+         order: str = "load_first", schedule: str = "geometric", inner_max_iterations: int = 100,
+         progress: bool = False) -> State:
+    """One outer iteration (the module docstring): both blocks, multipliers, penalties,
+    residuals, stop test, history. A non-finite iteration keeps the previous trajectories
+    and multipliers and sets status NONFINITE. Callers stop when `running(s)` is false."""
+    cap = jnp.where(s.outer == 0, settings.inner_first_iterations, settings.inner_iterations)
+    args = (settings, cap, inner_max_iterations)
+    if order == "load_first":
+        L = solve_load(team, data, s.XA, s.UA, s.lam, s.mu, s.UL, *args)
+        A = solve_agents(team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args)
+        c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
+    else:
+        A = solve_agents(team, data, s.XL, s.UL, s.XA, s.lam, s.mu, s.UA, *args)
+        L = solve_load(team, data, A.X, A.U, s.lam, s.mu, s.UL, *args)
+        c_half = constraint_values(team, data, s.XL, s.UL, A.X, A.U)
+    c = constraint_values(team, data, L.X, L.U, A.X, A.U)
+    primal = max_violation(c)
+    dual = dual_residual(s.mu, c, c_half)
+    lam = update_multipliers(s.lam, s.mu, c, settings.lambda_max)
+    lam_scale = jnp.maximum(1.0, max_abs(lam))
+    if schedule == "geometric":
+        factor = settings.penalty_scaling
+        changes = s.changes
+    else:
+        allowed = s.changes < settings.max_penalty_changes
+        grow = allowed & (primal > settings.balance * dual / lam_scale)
+        shrink = allowed & ~grow & (dual / lam_scale > settings.balance * primal)
+        factor = jnp.where(grow, settings.adapt_factor,
+                           jnp.where(shrink, 1.0 / settings.adapt_factor, 1.0))
+        changes = s.changes + (grow | shrink).astype(jnp.int32)
+    mu = jax.tree.map(lambda m: jnp.minimum(m * factor, settings.penalty_max), s.mu)
+
+    ul, ua = model_controls(team, L.U, A.U)
+    cost = tm.team_cost(team, data, L.X, ul, A.X, ua)
+    # a subproblem whose line search failed did not move: its zero dual residual is no
+    # evidence of convergence
+    inner_failed = (L.status == Status.LINE_SEARCH_FAILED) | \
+        jnp.any(A.status == Status.LINE_SEARCH_FAILED)
+    inner_nonfinite = (L.status == Status.NONFINITE) | jnp.any(A.status == Status.NONFINITE)
+    finite = jnp.isfinite(cost) & jnp.isfinite(primal) & jnp.isfinite(dual) & \
+        ~inner_nonfinite
+    done = (primal <= settings.constraint_tolerance) & \
+        (dual <= settings.dual_tolerance * lam_scale) & ~inner_failed
+    status = jnp.where(done, Status.CONVERGED, Status.RUNNING)
+    status = jnp.where(finite, status, Status.NONFINITE).astype(jnp.int32)
+    pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, old)
+    i = s.outer
+    h = s.history
+    length_err = jnp.max(tm.cable_length_error(team, data, L.X, A.X))
+    history = History(
+        h.max_violation.at[i].set(primal), h.cost.at[i].set(cost),
+        h.penalty.at[i].set(max_abs(s.mu)), h.primal_residual.at[i].set(primal),
+        h.dual_residual.at[i].set(dual), h.cable_length_error.at[i].set(length_err),
+        h.inner_iterations.at[i].set(L.iterations + jnp.max(A.iterations)),
+    )
+    its = s.iterates
+    if its is not None:
+        its = (its[0].at[i].set(L.X), its[1].at[i].set(A.X))
+    if progress:
+        jax.debug.callback(_emit, i, primal, dual, cost, max_abs(s.mu), L.X, A.X)
+    XL, UL, XA, UA, lam, mu = pick((L.X, L.U, A.X, A.U, lam, mu),
+                                   (s.XL, s.UL, s.XA, s.UA, s.lam, s.mu))
+    return State(XL, UL, XA, UA, lam, mu, primal, dual, changes, i + 1, status, history, its)
+
+
+def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
+    """The Solution of a state: status MAX_ITERATIONS if still RUNNING, model controls, cost."""
     status = jnp.where(s.status == Status.RUNNING, Status.MAX_ITERATIONS, s.status)
     UL, UA = model_controls(team, s.UL, s.UA)
     cost = tm.team_cost(team, data, s.XL, UL, s.XA, UA)
@@ -582,3 +592,18 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Setti
     return Solution(s.XL, UL, s.XA, UA, cost, s.primal, length_err, s.primal, s.dual,
                     status.astype(jnp.int32), s.outer, s.lam, s.mu, s.history, s.iterates)
 
+
+@functools.partial(jax.jit, static_argnames=("team", "order", "schedule", "max_outer_iterations",
+                                             "inner_max_iterations", "store_iterates",
+                                             "progress", "presolve"))
+def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Settings(),
+          order: str = "load_first", schedule: str = "geometric", max_outer_iterations: int = 30,
+          inner_max_iterations: int = 100, store_iterates: bool = False,
+          progress: bool = False, X0=None, presolve: bool = False) -> Solution:
+    """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu): `init`, then `step`
+    in one `lax.while_loop` while `running`, then `finish` (X0, presolve: see `init`)."""
+    s = init(team, data, UL0, UA0, settings, max_outer_iterations, store_iterates, X0, presolve)
+    body = functools.partial(step, team, data, settings=settings, order=order,
+                             schedule=schedule, inner_max_iterations=inner_max_iterations,
+                             progress=progress)
+    return finish(team, data, lax.while_loop(running, body, s))

@@ -25,28 +25,37 @@ One agent count per batch: `vmap` stacks the problems' arrays along a new axis, 
 problem must have the same shapes (b agents, N knots, the same model and options); the static
 `Team` structure is shared and compiled once. Run one batch per agent count.
 
-Solving (`solve_batch`): `jax.jit(jax.vmap(admm.solve))` over the problem axis of `TeamData`
-and the initial guesses; the ADMM settings are shared. A batched `lax.while_loop` runs until
-every lane has stopped and selects, lane by lane, the old state for lanes whose condition is
-false, so a converged problem is frozen exactly where it stopped: its results equal a single
-solve of the same config up to rounding (`tests/test_batch.py` checks 1e-8 on double
-integrators; the batched XLA kernels round differently, and on the quadrotor problem that
-difference, 1e-8 relative after the first outer iteration, can grow over many outer iterations
-as any perturbation of these sensitive solves does). The price: every lane
-costs as much as the slowest one, in every inner and outer loop. Inner iLQR solves run to a
-cost tolerance, so under vmap they wait for the slowest agent of the slowest problem. Use
-small fixed inner caps for batches (`solver.inner_max_iterations`, with a larger
-`solver.inner_first_max_iterations` for the first outer iteration, which inexact ADMM needs
-solved well): `BATCH_CAPS` below. `TUNED` is the ADMM schedule the batch experiments use.
+Solving (`solve_batch`): C lanes (config `batch.chunk_size`, default 64; never more than the
+number of problems) run the ADMM solve vmapped over the problem axis of `TeamData` and the
+initial guesses, the ADMM settings shared; memory is bounded by the C lanes. Two schedulers
+(`batch.scheduler`):
 
-Problems run in chunks of `chunk_size` (config `batch.chunk_size`, default 64; never more than
-the number of problems), so memory is bounded by one chunk. The last chunk is padded to the
-same shape by repeating its last problem (the pads are dropped), so one shape is compiled.
+- "refill": the solve is split into `admm.init` / `admm.step` / `admm.finish`
+  (`lane_functions`). One compiled call advances every lane by `batch.refill_every` outer
+  iterations (a lane whose problem stopped is left as it is); then the host reads the lanes'
+  statuses, collects the solutions of the problems that stopped and places the next problems
+  (initialised C at a time, ahead of need) into the freed lanes. A slow problem holds one lane,
+  not the batch: the lanes compute about Σ outer iterations / C steps instead of the slowest
+  problem's count for every chunk (`BatchResult.lane_utilisation` reports the ratio).
+- "chunks" (default): `jax.jit(jax.vmap(admm.solve))` per chunk of C problems; the batched
+  `lax.while_loop` runs until every lane of the chunk has stopped (each lane is frozen where it
+  stopped), so every problem of a chunk costs as much as the slowest one.
+
+Either way a problem's result equals a single solve of the same config up to rounding
+(`tests/test_batch.py` checks 1e-8 on double integrators; the batched XLA kernels round
+differently, and on the quadrotor problem that difference, 1e-8 relative after the first
+outer iteration, can grow over many outer iterations as any perturbation of these sensitive
+solves does). Inside an outer iteration the inner iLQR solves run to a cost tolerance, so
+under vmap they wait for the slowest agent of the slowest lane: batches cap them
+(`solver.inner_max_iterations`, with a larger `solver.inner_first_max_iterations` for the
+first outer iteration): `BATCH_CAPS` below. `TUNED` is the ADMM schedule the batch
+experiments use. Pads (a first group smaller than C, a last chunk) repeat a problem and are
+dropped.
 
 Sharding: with K devices (`devices`: a count or a list; default all of `jax.devices()`), the
 chunk size is rounded up to a multiple of K and the problem axis of every input is sharded over
 a 1-D `Mesh(devices, ("problems",))` with `NamedSharding(mesh, PartitionSpec("problems"))`;
-the settings are replicated. Each device solves its share of every chunk; the results equal the
+the settings are replicated. Each device solves its share of the lanes; the results equal the
 unsharded run (the batched loops only stop when all lanes on all devices have stopped). On one
 CPU, `XLA_FLAGS=--xla_force_host_platform_device_count=4 JAX_PLATFORMS=cpu` makes 4 devices
 (set it before jax is imported).
@@ -74,18 +83,21 @@ import pathlib
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from jaxadmm import admm, io, solver
 from jaxadmm import team as tm
-from jaxadmm.config import BATCH_RANGES, Config, ConfigError, from_dict
+from jaxadmm.config import BATCH_RANGES, BATCH_SCHEDULERS, Config, ConfigError, from_dict
+from jaxadmm.status import Status
 
 # the ADMM schedule of the batch experiments (overrides; the shipped configs keep R19's)
 TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3", "solver.penalty_max=1e4",
          "solver.inner_cost_tolerance=1e-6", "solver.constraint_tolerance=1e-4",
          "solver.max_outer_iterations=100"]
 # small fixed inner caps: under vmap every lane waits for the slowest inner solve
-BATCH_CAPS = ["solver.inner_max_iterations=5", "solver.inner_first_max_iterations=50"]
+BATCH_CAPS = ["solver.inner_max_iterations=20", "solver.inner_first_max_iterations=50"]
 
 BATCH_FILES = ("batch.npz", "batch_summary.json")
 BATCH_FIGURES = ("batch_success.png", "batch_iterations.png")
@@ -197,6 +209,15 @@ class BatchResult:
     build_time_s: float
     chunk_size: int
     devices: int
+    scheduler: str = "chunks"
+    lane_iterations: int = 0
+
+    @property
+    def lane_utilisation(self) -> float:
+        """Outer iterations the problems needed / lane iterations computed (1: no lane ever
+        waited; the chunks scheduler makes lanes wait for the slowest of their chunk)."""
+        used = sum(s.outer_iterations for s in self.solutions)
+        return used / self.lane_iterations if self.lane_iterations else math.nan
 
     @property
     def num_problems(self) -> int:
@@ -228,7 +249,9 @@ class BatchResult:
             "success_rate": self.success_rate, "solve_time_s": self.solve_time_s,
             "problems_per_second": self.problems_per_second,
             "compile_time_s": self.compile_time_s, "build_time_s": self.build_time_s,
-            "chunk_size": self.chunk_size, "devices": self.devices, "method": self.method,
+            "chunk_size": self.chunk_size, "scheduler": self.scheduler,
+            "lane_iterations": self.lane_iterations, "lane_utilisation": self.lane_utilisation,
+            "devices": self.devices, "method": self.method,
             "seed": self.seed, "config": self.config.name,
             "ranges": {k: self.config.batch[k] for k in BATCH_RANGES},
         }
@@ -293,6 +316,48 @@ def _batched_solver(team, static: tuple):
     return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None)))
 
 
+@functools.lru_cache(maxsize=16)
+def lane_functions(team, static: tuple):
+    """The compiled pieces of the refill scheduler, each vmapped over W lanes:
+    start(data, UL0, UA0, settings) -> admm.State after `admm.init` and the first outer
+    iteration (the one with the larger inner cap, done for a whole group at once);
+    advance(data, states, settings, n) -> the states after n more outer iterations (a lane
+    that stopped is left as it is); finish(data, states) -> admm.Solution;
+    place(states, data, new_states, new_data, mask, src) -> lanes j with mask[j] take row
+    src[j] of the new states and data."""
+    st = dict(static)
+    init_kw = dict(max_outer_iterations=st["max_outer_iterations"],
+                   store_iterates=st["store_iterates"], presolve=st["presolve"])
+    step_kw = dict(order=st["order"], schedule=st["schedule"],
+                   inner_max_iterations=st["inner_max_iterations"])
+
+    def init_one(data, UL0, UA0, settings):
+        return admm.init(team, data, UL0, UA0, settings, **init_kw)
+
+    def start_one(data, UL0, UA0, settings):
+        return admm.step(team, data, init_one(data, UL0, UA0, settings), settings, **step_kw)
+
+    def advance_one(data, s, settings, n):
+        def body(_, s):
+            new = admm.step(team, data, s, settings, **step_kw)
+            go = admm.running(s)
+            return jax.tree.map(lambda a, b: jnp.where(go, a, b), new, s)
+
+        return lax.fori_loop(0, n, body, s)
+
+    def place(states, data, new_states, new_data, mask, src):
+        def take(new, old):
+            m = mask.reshape(mask.shape + (1,) * (old.ndim - 1))
+            return jnp.where(m, new[src], old)
+
+        return jax.tree.map(take, (new_states, new_data), (states, data))
+
+    return dict(start=jax.jit(jax.vmap(start_one, in_axes=(0, 0, 0, None))),
+                advance=jax.jit(jax.vmap(advance_one, in_axes=(0, 0, None, None))),
+                finish=jax.jit(jax.vmap(lambda data, s: admm.finish(team, data, s))),
+                place=jax.jit(place))
+
+
 def _stack(trees):
     return jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *trees)
 
@@ -321,13 +386,15 @@ def _to_host(tree):
 
 
 def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: int | None = None,
-                devices=None, progress: bool = True, method: str | None = None) -> BatchResult:
+                devices=None, progress: bool = True, method: str | None = None,
+                scheduler: str | None = None) -> BatchResult:
     """Sample `num` formations (`sample_formations`) and solve them all with one compiled,
-    vmapped ADMM solve, in chunks, sharded over `devices` (see the module docstring).
+    vmapped ADMM solve over `chunk_size` lanes, sharded over `devices` (module docstring).
 
     chunk_size None: config.batch["chunk_size"] (default 64). seed None: config.batch["seed"].
     method: "admm" or "admm-parallel" (default config.solver.method; the joint solver is not
-    batched). progress: a tqdm bar over the problems (on stderr).
+    batched). scheduler: "refill" or "chunks" (default config.batch["scheduler"]).
+    progress: a tqdm bar over the problems (on stderr).
     Raises ConfigError (one line) for bad input before anything is compiled.
     """
     t_build0 = time.perf_counter()
@@ -336,6 +403,10 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
     if method not in ("admm", "admm-parallel"):
         raise ConfigError(f"{config.source}: solver.method: batches solve with admm or "
                           f"admm-parallel, got {method!r}")
+    scheduler = scheduler or config.batch["scheduler"]
+    if scheduler not in BATCH_SCHEDULERS:
+        raise ConfigError(f"{config.source}: batch.scheduler: must be one of "
+                          f"{', '.join(BATCH_SCHEDULERS)}, got {scheduler!r}")
     chunk_size = config.batch["chunk_size"] if chunk_size is None else chunk_size
     if not isinstance(chunk_size, (int, np.integer)) or isinstance(chunk_size, bool) \
             or chunk_size < 1:
@@ -346,16 +417,17 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
     samples = sample_formations(config, num, seed)
     configs = problem_configs(config, samples)
     C = chunk_shape(num, chunk_size, len(devs))
-
     settings = solver.admm_settings(config)
     static = solver.admm_static(config, method, progress=False)
     team = tm.from_config(configs[0])[0]
-    fn = batched_solver(team, static)
     put = _placer(devs)
-    t_build = time.perf_counter() - t_build0
+    clock = {"build": time.perf_counter() - t_build0, "compile": 0.0, "solve": 0.0}
 
-    def chunk_inputs(idx):
-        idx = list(idx) + [idx[-1]] * (C - len(idx))  # pad by repeating the last problem
+    def group(idx):
+        """Device inputs (data, UL0, UA0) of the problems idx, padded to C lanes by repeating
+        the last one."""
+        t0 = time.perf_counter()
+        idx = list(idx) + [idx[-1]] * (C - len(idx))
         built = [tm.from_config(configs[i]) for i in idx]
         for t, _, _ in built:
             if t != team:  # only numbers may differ between the problems of a batch
@@ -363,44 +435,133 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
         data = _stack([b[1] for b in built])
         UL = np.stack([np.asarray(b[2].UL) for b in built])
         UA = np.stack([np.asarray(b[2].UA) for b in built])
-        return put((data, UL, UA))
+        out = put((data, UL, UA))
+        clock["build"] += time.perf_counter() - t0
+        return out
 
-    chunks = [list(range(s, min(s + C, num))) for s in range(0, num, C)]
-    t0 = time.perf_counter()
-    first = chunk_inputs(chunks[0])
-    t_build += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    compiled = fn.lower(*first, settings).compile()
-    t_compile = time.perf_counter() - t0
+    def call(fn, *args):
+        """Compile fn for args on its first use (timed apart), then run it (timed)."""
+        key = (id(fn), jax.tree.leaves(args)[0].shape)
+        if key not in compiled:
+            t0 = time.perf_counter()
+            compiled[key] = fn.lower(*args).compile()
+            clock["compile"] += time.perf_counter() - t0
+        fn = compiled[key]
+        t0 = time.perf_counter()
+        # XLA may lay out an output differently from how the compiled consumer expects it
+        # (replicated instead of split over the devices): move such arrays, without copies
+        # when they already agree
+        args = jax.tree.map(lambda a, sh: jax.device_put(a, sh) if isinstance(a, jax.Array)
+                            and a.sharding != sh else a, args, fn.input_shardings[0])
+        out = jax.block_until_ready(fn(*args))
+        clock["solve"] += time.perf_counter() - t0
+        return out
+
+    compiled: dict = {}
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=num, desc="batch", unit="problem", leave=True)
-
-    results: list = [None] * num
-    t_solve = 0.0
+    lanes: list = [None] * num
     try:
-        for n, idx in enumerate(chunks):
-            t0 = time.perf_counter()
-            inputs = first if n == 0 else chunk_inputs(idx)
-            t1 = time.perf_counter()
-            t_build += t1 - t0
-            out = _to_host(jax.block_until_ready(compiled(*inputs, settings)))
-            dt = time.perf_counter() - t1
-            t_solve += dt
-            for j, i in enumerate(idx):
-                lane = jax.tree.map(lambda a, j=j: a[j], out)
-                results[i] = solver.admm_solution(configs[i], method, lane, dt / len(idx),
-                                                  t_compile)
-            if bar is not None:
-                bar.update(len(idx))
+        run = _run_chunks if scheduler == "chunks" else _run_refill
+        lane_iterations = run(team, static, settings, config.batch["refill_every"], num, C,
+                              len(devs), group, put, call, lanes, bar)
     finally:
         if bar is not None:
             bar.close()
+    share = clock["solve"] / num
+    results = [solver.admm_solution(configs[i], method, lanes[i], share, clock["compile"])
+               for i in range(num)]
     return BatchResult(config=config, method=method, seed=int(seed), samples=samples,
-                       solutions=results, compile_time_s=t_compile, solve_time_s=t_solve,
-                       build_time_s=t_build, chunk_size=C, devices=len(devs))
+                       solutions=results, compile_time_s=clock["compile"],
+                       solve_time_s=clock["solve"], build_time_s=clock["build"], chunk_size=C,
+                       devices=len(devs), scheduler=scheduler,
+                       lane_iterations=lane_iterations)
+
+
+def _lane(tree, j):
+    return jax.tree.map(lambda a: a[j], tree)
+
+
+def _run_chunks(team, static, settings, refill_every, num, C, K, group, put, call, lanes,
+                bar):
+    """Chunks of C problems, each one vmapped `admm.solve` run until its slowest lane stops.
+    -> lane iterations computed (C per outer iteration of each chunk)."""
+    fn = batched_solver(team, static)
+    work = 0
+    for start in range(0, num, C):
+        idx = list(range(start, min(start + C, num)))
+        out = _to_host(call(fn, *group(idx), settings))
+        for j, i in enumerate(idx):
+            lanes[i] = _lane(out, j)
+        work += C * int(np.max(out.outer_iterations))
+        if bar is not None:
+            bar.update(len(idx))
+    return work
+
+
+def _run_refill(team, static, settings, refill_every, num, C, K, group, put, call, lanes, bar):
+    """C lanes; every `refill_every` outer iterations the lanes whose problem stopped hand in
+    their solution and take the next problems, started C at a time ahead of need (`init` and
+    the first outer iteration, whose inner cap is larger, done for the whole group at once).
+    Once no problem waits and at most an eighth of the lanes are busy, the busy lanes move to
+    C/8 lanes (a multiple of the K devices; one more compiled width), so a slow last problem
+    does not keep every lane computing. -> lane iterations computed."""
+    fns = lane_functions(team, tuple(sorted(static.items())))
+    n = np.int32(refill_every)
+    cap = static["max_outer_iterations"]
+    pending = list(range(num))
+    work = 0
+
+    def next_group():
+        nonlocal work
+        idx = pending[:C]
+        del pending[:C]
+        data, UL, UA = group(idx)
+        work += C
+        return call(fns["start"], data, UL, UA, settings), data, idx
+
+    states, data, idx = next_group()
+    held = np.full(C, -1)          # problem index of each lane, -1: idle
+    held[:len(idx)] = idx
+    buffer = None                  # (states, data, problems, next row) started ahead
+    while True:
+        status, outer = _to_host((states.status, states.outer))
+        stopped = (held >= 0) & ((status != Status.RUNNING) | (outer >= cap))
+        if stopped.any():
+            out = _to_host(call(fns["finish"], data, states))
+            for j in np.flatnonzero(stopped):
+                lanes[held[j]] = _lane(out, j)
+            held[stopped] = -1
+            if bar is not None:
+                bar.update(int(stopped.sum()))
+        free = np.flatnonzero(held < 0)  # idle lanes (and the first group's pads)
+        while len(free) and (pending or (buffer is not None and buffer[3] < len(buffer[2]))):
+            if buffer is None or buffer[3] == len(buffer[2]):
+                buffer = (*next_group(), 0)
+            new_states, new_data, idx, row = buffer
+            k = min(len(free), len(idx) - row)
+            mask = np.zeros(len(held), bool)
+            src = np.zeros(len(held), np.int32)
+            mask[free[:k]] = True
+            src[free[:k]] = np.arange(row, row + k)
+            states, data = call(fns["place"], states, data, new_states, new_data, mask, src)
+            held[free[:k]] = idx[row:row + k]
+            buffer = (new_states, new_data, idx, row + k)
+            free = free[k:]
+        busy = np.flatnonzero(held >= 0)
+        if not len(busy):
+            return work
+        narrower = -(-(C // 8) // K) * K
+        waiting = pending or (buffer is not None and buffer[3] < len(buffer[2]))
+        if not waiting and len(busy) <= narrower < len(held):
+            keep = np.concatenate([busy, np.full(narrower - len(busy), busy[0])])
+            states, data = put(_lane(_to_host((states, data)), keep))
+            held = np.concatenate([held[busy], np.full(narrower - len(busy), -1)])
+        states = call(fns["advance"], data, states, settings, n)
+        work += len(held) * int(n)
 
 
 # --- files ---------------------------------------------------------------------------------

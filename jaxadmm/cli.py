@@ -161,8 +161,8 @@ def cmd_batch(args) -> int:
     chunk = args.chunk or config.batch["chunk_size"]
     print(f"jaxadmm batch: {config.name} ({config.problem['num_agents']} "
           f"{config.problem['agent']}s, N = {config.problem['knots']}), {args.num} problems, "
-          f"method {method}, chunks of {batch.chunk_shape(args.num, chunk, len(devices))} on "
-          f"{len(devices)} device(s)", flush=True)
+          f"method {method}, {batch.chunk_shape(args.num, chunk, len(devices))} lanes "
+          f"(scheduler {config.batch['scheduler']}) on {len(devices)} device(s)", flush=True)
     print(f"  compiling (persistent cache: {cache or 'off'}) and solving ...", flush=True)
     result = batch.solve_batch(config, args.num, seed=args.seed, chunk_size=chunk,
                                devices=devices, progress=not args.quiet, method=method)
@@ -173,7 +173,8 @@ def cmd_batch(args) -> int:
             return _error(f"{out}: cannot write results: {e}")
     print(f"  converged {result.num_converged}/{result.num_problems} "
           f"({100 * result.success_rate:.1f} %); compile {result.compile_time_s:.2f} s, solve "
-          f"{result.solve_time_s:.2f} s ({result.problems_per_second:.2f} problems/s)"
+          f"{result.solve_time_s:.2f} s ({result.problems_per_second:.2f} problems/s, lanes "
+          f"busy {100 * result.lane_utilisation:.0f} %)"
           f"\n  wrote {out}/ (batch.npz, batch_summary.json, batch_success.png, "
           "batch_iterations.png)", flush=True)
     return 0 if result.num_converged == result.num_problems else 1

@@ -25,6 +25,7 @@ METHODS = ("admm", "admm-parallel", "joint", "rounds")
 GUESSES = ("static", "hover", "constant", "uniform", "trim")
 FORMATION_PRESETS = ("ral20",)
 PENALTY_SCHEDULES = ("geometric", "adaptive")
+BATCH_SCHEDULERS = ("refill", "chunks")
 DEFAULT_CONFIG = "r19_3quad"
 QUADROTOR_BODY_RADIUS = 0.275  # m: arm length plus a propeller radius, for formation spacing
 
@@ -186,7 +187,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         doc="[low, high] kg, one mass for all agents of a problem"),
         "seed": F("int", 0, low=0, high=2**63 - 1, doc="seed of the sampler"),
         "chunk_size": F("int", 64, low=1, high=100000,
-                        doc="problems per compiled call (one shape; the last chunk is padded)"),
+                        doc="lanes: problems solved at once (one shape; pads repeat a problem)"),
+        "scheduler": F("str", "chunks", choices=BATCH_SCHEDULERS,
+                       doc="'chunks': each chunk of lanes runs until its slowest problem "
+                           "stops; 'refill': a lane whose problem stopped takes the next one"),
+        "refill_every": F("int", 4, low=1, high=100000,
+                          doc="'refill': outer iterations per compiled call between refills"),
     },
 }
 BATCH_RANGES = ("radius", "height", "azimuth_offset", "cable_length", "goal_distance",

@@ -87,6 +87,8 @@ def test_sampler_ranges_and_reproducibility():
     (["batch.radius=[0.2, 0.5]", "problem.agent=quadrotor", "agent.Q=0.01", "agent.R=1e-4",
       "agent.Qf=1e3"], "batch.radius"),                                  # quadrotors collide
     (["batch.chunk_size=0"], "batch.chunk_size"),
+    (["batch.scheduler=greedy"], "batch.scheduler"),
+    (["batch.refill_every=0"], "batch.refill_every"),
     (["batch.bogus=1"], "batch.bogus"),
 ])
 def test_bad_batch_sections(extra, field):
@@ -101,10 +103,14 @@ def test_bad_batch_sections(extra, field):
 
 @pytest.fixture(scope="module")
 def results():
-    """The same 4 problems in chunks of 3 (the second one padded) and in one chunk of 4."""
+    """The same 4 problems on 3 lanes (the fourth takes the first lane that stops) and on 4,
+    and by the chunks scheduler in chunks of 3 (the second one padded)."""
     c = config()
-    return {3: batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False),
-            4: batch.solve_batch(c, NUM, seed=SEED, chunk_size=4, progress=False)}
+    return {3: batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False,
+                                 scheduler="refill"),
+            4: batch.solve_batch(c, NUM, seed=SEED, chunk_size=4, progress=False),
+            "chunks": batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False,
+                                        scheduler="chunks")}
 
 
 def test_batched_equals_single_solves(results):
@@ -131,12 +137,27 @@ def test_batched_equals_single_solves(results):
         assert np.all(np.isfinite(arrays["violation_history"][i, :got.outer_iterations]))
 
 
-def test_chunks_and_padding_equal_one_chunk(results):
-    a, b = results[3].arrays(), results[4].arrays()
+def test_lanes_refill_and_chunks_agree(results):
+    """3 lanes (refilled), 4 lanes and the chunks scheduler give the same results."""
+    a, b, c = results[3].arrays(), results[4].arrays(), results["chunks"].arrays()
     assert results[4].chunk_size == 4
-    assert set(a) == set(b)
+    assert (results[3].scheduler, results["chunks"].scheduler) == ("refill", "chunks")
+    assert set(a) == set(b) == set(c)
     for k in a:
         np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-8, err_msg=k)
+        np.testing.assert_allclose(a[k], c[k], rtol=0, atol=1e-8, err_msg=k)
+    # work accounting: lane iterations computed = C for the first outer iteration of each
+    # group of C started problems + C·refill_every per advance call (refill), or C per outer
+    # iteration of each chunk's slowest problem (chunks); utilisation = needed / computed
+    outer = a["outer_iterations"]
+    every = results[3].config.batch["refill_every"]
+    r, ch = results[3], results["chunks"]
+    assert (r.lane_iterations - 2 * 3) % (3 * every) == 0
+    assert r.lane_iterations >= outer.sum() and ch.lane_iterations >= outer.sum()
+    assert ch.lane_iterations == 3 * (outer[:3].max() + outer[3])
+    assert r.lane_utilisation == pytest.approx(outer.sum() / r.lane_iterations)
+    assert r.summary()["lane_utilisation"] == r.lane_utilisation
+    assert r.summary()["scheduler"] == "refill"
     # the chunk never exceeds the number of problems
     assert batch.chunk_shape(3, 64, 1) == 3 and batch.chunk_shape(3, 64, 4) == 4
     assert batch.chunk_shape(100, 64, 3) == 66
@@ -147,14 +168,16 @@ import sys, numpy as np, jax, jaxadmm
 from jaxadmm import batch
 assert len(jax.devices()) == 4, jax.devices()
 c = jaxadmm.load_config(sys.argv[1], sys.argv[3:])
-r = batch.solve_batch(c, {num}, seed={seed}, chunk_size=4, progress=False)
-assert (r.devices, r.chunk_size) == (4, 4)
-np.savez(sys.argv[2], **r.arrays())
+for scheduler in ("chunks", "refill"):
+    r = batch.solve_batch(c, {num}, seed={seed}, chunk_size=4, progress=False,
+                          scheduler=scheduler)
+    assert (r.devices, r.chunk_size) == (4, 4)
+    np.savez(sys.argv[2] + scheduler + ".npz", **r.arrays())
 """
 
 
 def test_sharded_equals_unsharded(results, tmp_path):
-    out = tmp_path / "sharded.npz"
+    out = tmp_path / "sharded_"
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
                JAX_PLATFORMS="cpu", JAXADMM_NO_CACHE="1")
     proc = subprocess.run([sys.executable, "-c", SHARDED.format(num=NUM, seed=SEED), str(DI3),
@@ -162,10 +185,12 @@ def test_sharded_equals_unsharded(results, tmp_path):
                           timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     ref = results[4].arrays()
-    with np.load(out) as z:
-        assert set(z.files) == set(ref)
-        for k in ref:
-            np.testing.assert_allclose(z[k], ref[k], rtol=0, atol=1e-8, err_msg=k)
+    for scheduler in ("chunks", "refill"):
+        with np.load(f"{out}{scheduler}.npz") as z:
+            assert set(z.files) == set(ref)
+            for k in ref:
+                np.testing.assert_allclose(z[k], ref[k], rtol=0, atol=1e-8,
+                                           err_msg=f"{scheduler} {k}")
 
 
 # --- command line --------------------------------------------------------------------------
