@@ -5,10 +5,9 @@ time, and CasADi + Ipopt on the same joint transcription (`pip install ".[bench]
 without casadi). Problems per second (compiled calls only, compile apart), success, and the
 cost gap to Ipopt on the problems both solved.
 
-    python experiments/bench.py                         # loop 32 problems, batches 1 16 256
-                                                        # (64 lanes; the largest batch with
-                                                        # both schedulers)
-    python experiments/bench.py --loop 64 --sizes 1 16 256 1024
+    python experiments/bench.py                 # loop 32 problems, batches 1 16 256 1024
+                                                # (64 lanes; 256 with both schedulers)
+    python experiments/bench.py --loop 64 --sizes 1 16 256
     python experiments/bench.py --quick                 # 2 problems, batch of 2 (tests)
 
 An optax shooting baseline (L-BFGS on a penalised objective) was not added: on this problem
@@ -92,13 +91,15 @@ def summarise(name, rows, reference=None, compile_s=0.0, extra=None):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--loop", type=int, default=32, help="problems solved one at a time")
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 256])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 256, 1024])
+    ap.add_argument("--refill-size", type=int, default=256,
+                    help="the batch size also run with the refill scheduler")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", help="write the rows to this file")
     args = ap.parse_args(argv)
     if args.quick:
-        args.loop, args.sizes = 2, [2]
+        args.loop, args.sizes, args.refill_size = 2, [2], 2
     config = jaxadmm.load_config(None, batch.TUNED + batch.BATCH_CAPS + RANGES)
     M = max(args.loop, max(args.sizes))
     configs = batch.problem_configs(config, batch.sample_formations(config, M, args.seed))
@@ -114,8 +115,8 @@ def main(argv=None):
     rows.append(summarise("jaxadmm admm (loop)", admm_rows, ipopt, admm_compile))
     base_pps = rows[0]["problems_per_s"]
     for m in args.sizes:
-        # the default 64 lanes; the largest batch with both schedulers
-        for scheduler in ("chunks", "refill") if m == max(args.sizes) else ("chunks",):
+        # the default 64 lanes; one batch size also with the refill scheduler
+        for scheduler in ("chunks", "refill") if m == args.refill_size else ("chunks",):
             r = batch.solve_batch(config, m, seed=args.seed, progress=False,
                                   scheduler=scheduler)
             brow = [dict(time_s=r.solve_time_s / m, converged=s.converged, cost=s.cost)

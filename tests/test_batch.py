@@ -163,6 +163,23 @@ def test_lanes_refill_and_chunks_agree(results):
     assert batch.chunk_shape(100, 64, 3) == 66
 
 
+def test_quadrotor_batch_equals_single_solves():
+    """The batch issue's own case: 3 quadrotors (N = 15, `TUNED` + `BATCH_CAPS`), 3 sampled
+    formations on 3 lanes, each equal to its single solve to 1e-8."""
+    c = jaxadmm.load_config(None, batch.TUNED + batch.BATCH_CAPS + [
+        "batch.radius=[0.8, 1.1]", "batch.height=[1.1, 1.5]", "batch.goal_distance=[5, 10]",
+        "batch.goal_heading=[-3, 3]"])
+    r = batch.solve_batch(c, 3, seed=2, progress=False)
+    assert r.num_converged == 3
+    for got, cfg in zip(r.solutions, batch.problem_configs(r.config, r.samples)):
+        one = jaxadmm.solve(cfg)
+        assert (got.status, got.outer_iterations) == (one.status, one.outer_iterations)
+        for k in FIELDS:
+            np.testing.assert_allclose(getattr(got, k), getattr(one, k), rtol=0, atol=1e-8,
+                                       err_msg=k)
+        assert got.cost == pytest.approx(one.cost, abs=1e-8)
+
+
 SHARDED = """
 import sys, numpy as np, jax, jaxadmm
 from jaxadmm import batch
