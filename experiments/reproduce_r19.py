@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import pathlib
 
+import numpy as np
+
 import jaxadmm
 from jaxadmm import plots
 
@@ -28,9 +30,9 @@ METHODS = ("admm", "admm-parallel", "joint")
 SCHEDULES = {
     "report": [],
     "tuned": ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3.0",
-              "solver.penalty_max=1e4", "solver.inner_cost_tolerance=1e-6"],
+              "solver.penalty_max=100", "solver.inner_cost_tolerance=1e-6"],
 }
-COMMON = ["solver.max_outer_iterations=100", "solver.constraint_tolerance=1e-4"]
+COMMON = ["solver.max_outer_iterations=300", "solver.constraint_tolerance=1e-4"]
 
 
 def run(experiments, methods, out: pathlib.Path, schedules=("report", "tuned")):
@@ -51,6 +53,7 @@ def run(experiments, methods, out: pathlib.Path, schedules=("report", "tuned")):
                 rows.append(dict(experiment=key, method=sol.method, status=sol.status,
                                  outer=sol.outer_iterations, violation=sol.max_violation,
                                  length_error=sol.max_cable_length_error_m, cost=sol.cost,
+                                 goal_error=goal_error(sol),
                                  solve_s=sol.solve_time_s, compile_s=sol.compile_time_s,
                                  published=published))
         plots.violation_figure(sols, out / name / "violation_all.png",
@@ -58,13 +61,21 @@ def run(experiments, methods, out: pathlib.Path, schedules=("report", "tuned")):
     return rows
 
 
+def goal_error(sol) -> float:
+    """Distance of the load's final position from its goal, metres."""
+    d = sol.load_states.shape[1] // 2
+    return float(np.linalg.norm(sol.load_states[-1, :d] - np.asarray(sol.config_goal())))
+
+
 def table(rows) -> str:
-    head = ("| exp | method | status | outer it. | max\\|c\\| | cable err. [m] | cost | "
-            "solve [ms] | compile [s] | report |\n|---|---|---|---|---|---|---|---|---|---|")
+    head = ("| exp | method | status | outer it. | max\\|c\\| | cable err. [m] | load to goal [m] "
+            "| cost | solve [ms] | compile [s] | report |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         lines.append(f"| {r['experiment']} | {r['method']} | {r['status']} | {r['outer']} | "
-                     f"{r['violation']:.1e} | {r['length_error']:.1e} | {r['cost']:.6f} | "
+                     f"{r['violation']:.1e} | {r['length_error']:.1e} | "
+                     f"{r['goal_error']:.1e} | {r['cost']:.6f} | "
                      f"{r['solve_s'] * 1e3:.1f} | {r['compile_s']:.1f} | "
                      f"{r['published'] if r['method'] == 'admm (report)' else ''} |")
     return "\n".join(lines)

@@ -76,10 +76,11 @@ def test_bench_quick():
 
     rows = bench.main(["--quick"])
     methods = [r["method"] for r in rows]
-    assert methods[-3:] == ["jaxadmm joint (loop)", "jaxadmm admm (loop)",
-                            "jaxadmm admm (batch 2)"]
+    assert methods[-4:] == ["jaxadmm joint (loop)", "jaxadmm admm (loop)",
+                            "jaxadmm admm (batch 2, chunks)", "jaxadmm admm (batch 2, refill)"]
     assert all(r["problems_per_s"] > 0 for r in rows)
-    joint = rows[-3]
+    assert 0 < rows[-1]["lane_utilisation"] <= 1
+    joint = rows[-4]
     assert joint["success"] == 1.0
     if methods[0] == "casadi+ipopt (loop)":  # the joint solve reaches Ipopt's cost or better
         assert joint["median_cost_gap"] < 0.05
