@@ -465,9 +465,12 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
         bar = tqdm(total=num, desc="batch", unit="problem", leave=True)
     lanes: list = [None] * num
     try:
-        run = _run_chunks if scheduler == "chunks" else _run_refill
-        lane_iterations = run(team, static, settings, config.batch["refill_every"], num, C,
-                              len(devs), group, put, call, lanes, bar)
+        if scheduler == "chunks":
+            lane_iterations = _run_chunks(team, static, settings, num, C, group, call, lanes,
+                                          bar)
+        else:
+            lane_iterations = _run_refill(team, static, settings, config.batch["refill_every"],
+                                          num, C, len(devs), group, put, call, lanes, bar)
     finally:
         if bar is not None:
             bar.close()
@@ -485,8 +488,7 @@ def _lane(tree, j):
     return jax.tree.map(lambda a: a[j], tree)
 
 
-def _run_chunks(team, static, settings, refill_every, num, C, K, group, put, call, lanes,
-                bar):
+def _run_chunks(team, static, settings, num, C, group, call, lanes, bar):
     """Chunks of C problems, each one vmapped `admm.solve` run until its slowest lane stops.
     -> lane iterations computed (C per outer iteration of each chunk)."""
     fn = batched_solver(team, static)
@@ -527,6 +529,10 @@ def _run_refill(team, static, settings, refill_every, num, C, K, group, put, cal
     held = np.full(C, -1)          # problem index of each lane, -1: idle
     held[:len(idx)] = idx
     buffer = None                  # (states, data, problems, next row) started ahead
+
+    def waiting():  # problems not yet in a lane
+        return bool(pending) or (buffer is not None and buffer[3] < len(buffer[2]))
+
     while True:
         status, outer = _to_host((states.status, states.outer))
         stopped = (held >= 0) & ((status != Status.RUNNING) | (outer >= cap))
@@ -538,7 +544,7 @@ def _run_refill(team, static, settings, refill_every, num, C, K, group, put, cal
             if bar is not None:
                 bar.update(int(stopped.sum()))
         free = np.flatnonzero(held < 0)  # idle lanes (and the first group's pads)
-        while len(free) and (pending or (buffer is not None and buffer[3] < len(buffer[2]))):
+        while len(free) and waiting():
             if buffer is None or buffer[3] == len(buffer[2]):
                 buffer = (*next_group(), 0)
             new_states, new_data, idx, row = buffer
@@ -555,8 +561,7 @@ def _run_refill(team, static, settings, refill_every, num, C, K, group, put, cal
         if not len(busy):
             return work
         narrower = -(-(C // 8) // K) * K
-        waiting = pending or (buffer is not None and buffer[3] < len(buffer[2]))
-        if not waiting and len(busy) <= narrower < len(held):
+        if not waiting() and len(busy) <= narrower < len(held):
             keep = np.concatenate([busy, np.full(narrower - len(busy), busy[0])])
             states, data = put(_lane(_to_host((states, data)), keep))
             held = np.concatenate([held[busy], np.full(narrower - len(busy), -1)])
