@@ -14,7 +14,8 @@ first. Primal residual: max|c|. Dual residual (Boyd et al., in constraint space)
 the constraint values caused by the second block's update, μ∘(c(B1⁺, B2⁺) − c(B1⁺, B2)).
 Stop when both are below their tolerances. Inner solves are warm-started and capped (inexact);
 the first outer iteration may have a larger cap. The loop is one `lax.while_loop` with
-preallocated histories.
+preallocated histories, over the pieces `init` -> `step` (while `running`) -> `finish`, which
+`batch.py`'s refill scheduler also calls one outer iteration at a time.
 
 Local constraints of each body (`environment.py`: thrust, floor, ceiling, obstacles, taut
 cables, separation against the other agents' previous trajectories) are inequality terms of
