@@ -6,7 +6,8 @@ without casadi). Problems per second (compiled calls only, compile apart), succe
 cost gap to Ipopt on the problems both solved.
 
     python experiments/bench.py                 # loop 32 problems, batches 1 16 256 1024
-                                                # (64 lanes; 256 with both schedulers)
+                                                # (chunks of 64 lanes and the threaded loop;
+                                                # 256 also with lane refill)
     python experiments/bench.py --loop 64 --sizes 1 16 256
     python experiments/bench.py --quick                 # 2 problems, batch of 2 (tests)
 
@@ -18,6 +19,7 @@ Ipopt column already gives an exact joint reference.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import jax
@@ -115,14 +117,19 @@ def main(argv=None):
     rows.append(summarise("jaxadmm admm (loop)", admm_rows, ipopt, admm_compile))
     base_pps = rows[0]["problems_per_s"]
     for m in args.sizes:
-        # the default 64 lanes; one batch size also with the refill scheduler
-        for scheduler in ("chunks", "refill") if m == args.refill_size else ("chunks",):
+        # the default 64 lanes; one batch size also with the refill scheduler; the loop
+        # scheduler with one host thread per CPU core
+        for scheduler in ("chunks", "refill", "loop") if m == args.refill_size \
+                else ("chunks", "loop"):
             r = batch.solve_batch(config, m, seed=args.seed, progress=False,
                                   scheduler=scheduler)
             brow = [dict(time_s=r.solve_time_s / m, converged=s.converged, cost=s.cost)
                     for s in r.solutions]
             # the cost gap over the problems Ipopt also solved (the first `loop` of them)
             name = f"jaxadmm admm (batch {m}, {scheduler})"
+            if scheduler == "loop":
+                threads = r.config.batch["threads"] or os.cpu_count()
+                name = f"jaxadmm admm (batch {m}, loop ×{threads})"
             rows.append(summarise(name, brow, ipopt, r.compile_time_s,
                                   extra=dict(lane_utilisation=r.lane_utilisation)))
     for r in rows:

@@ -27,7 +27,7 @@ problem must have the same shapes (b agents, N knots, the same model and options
 
 Solving (`solve_batch`): C lanes (config `batch.chunk_size`, default 64; never more than the
 number of problems) run the ADMM solve vmapped over the problem axis of `TeamData` and the
-initial guesses, the ADMM settings shared; memory is bounded by the C lanes. Two schedulers
+initial guesses, the ADMM settings shared; memory is bounded by the C lanes. Three schedulers
 (`batch.scheduler`):
 
 - "refill": the solve is split into `admm.init` / `admm.step` / `admm.finish`
@@ -40,6 +40,11 @@ initial guesses, the ADMM settings shared; memory is bounded by the C lanes. Two
 - "chunks" (default): `jax.jit(jax.vmap(admm.solve))` per chunk of C problems; the batched
   `lax.while_loop` runs until every lane of the chunk has stopped (each lane is frozen where it
   stopped), so every problem of a chunk costs as much as the slowest one.
+- "loop": no vmap; the single-problem `admm.solve` (the executable `jaxadmm.solve` compiles,
+  so the results are the single solves' exactly) called on every problem from `batch.threads`
+  host threads at once (default one per CPU core). On a CPU, where vmap of these small
+  matrices does not amortise XLA's per-operation cost, this is the fastest (README); one
+  device only.
 
 Either way a problem's result equals a single solve of the same config up to rounding
 (`tests/test_batch.py` checks 1e-8 on double integrators; the batched XLA kernels round
@@ -76,9 +81,11 @@ built with `jax.make_array_from_callback`, results are gathered with
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import math
+import os
 import pathlib
 import time
 
@@ -393,7 +400,7 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
 
     chunk_size None: config.batch["chunk_size"] (default 64). seed None: config.batch["seed"].
     method: "admm" or "admm-parallel" (default config.solver.method; the joint solver is not
-    batched). scheduler: "refill" or "chunks" (default config.batch["scheduler"]).
+    batched). scheduler: "chunks", "refill" or "loop" (default config.batch["scheduler"]).
     progress: a tqdm bar over the problems (on stderr).
     Raises ConfigError (one line) for bad input before anything is compiled.
     """
@@ -413,6 +420,9 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
         raise ConfigError(f"{config.source}: --chunk: must be a positive integer, got "
                           f"{chunk_size!r}")
     devs = resolve_devices(devices)
+    if scheduler == "loop" and (len(devs) > 1 or jax.process_count() > 1):
+        raise ConfigError(f"{config.source}: batch.scheduler: 'loop' runs on one device of "
+                          f"one host; use 'chunks' or 'refill' to shard over {len(devs)}")
     seed = config.batch["seed"] if seed is None else seed
     samples = sample_formations(config, num, seed)
     configs = problem_configs(config, samples)
@@ -468,6 +478,10 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
         if scheduler == "chunks":
             lane_iterations = _run_chunks(team, static, settings, num, C, group, call, lanes,
                                           bar)
+        elif scheduler == "loop":
+            lane_iterations = _run_loop(team, static, settings, configs,
+                                        config.batch["threads"] or os.cpu_count() or 1, put,
+                                        clock, lanes, bar)
         else:
             lane_iterations = _run_refill(team, static, settings, config.batch["refill_every"],
                                           num, C, len(devs), group, put, call, lanes, bar)
@@ -502,6 +516,35 @@ def _run_chunks(team, static, settings, num, C, group, call, lanes, bar):
         if bar is not None:
             bar.update(len(idx))
     return work
+
+
+def _run_loop(team, static, settings, configs, threads, put, clock, lanes, bar):
+    """The single-problem `admm.solve` (the executable `jaxadmm.solve` compiles), called on
+    each problem from `threads` host threads at once: nothing waits for another problem.
+    Solve time is the wall time of the calls. -> outer iterations computed."""
+    t0 = time.perf_counter()
+    inputs = []
+    for c in configs:
+        t, data, guess = tm.from_config(c)
+        if t != team:
+            raise ConfigError(f"{c.source}: sampled problems differ in structure")
+        inputs.append(put((data, guess.UL, guess.UA)))
+    clock["build"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fn = admm.solve.lower(team, *inputs[0], settings, **static).compile()
+    clock["compile"] += time.perf_counter() - t0
+
+    def one(i):
+        out = jax.tree.map(np.asarray, jax.block_until_ready(fn(*inputs[i], settings)))
+        if bar is not None:
+            bar.update(1)
+        return out
+
+    t0 = time.perf_counter()
+    with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
+        lanes[:] = list(pool.map(one, range(len(configs))))
+    clock["solve"] += time.perf_counter() - t0
+    return sum(int(s.outer_iterations) for s in lanes)
 
 
 def _run_refill(team, static, settings, refill_every, num, C, K, group, put, call, lanes, bar):

@@ -25,7 +25,7 @@ METHODS = ("admm", "admm-parallel", "joint", "rounds")
 GUESSES = ("static", "hover", "constant", "uniform", "trim")
 FORMATION_PRESETS = ("ral20",)
 PENALTY_SCHEDULES = ("geometric", "adaptive")
-BATCH_SCHEDULERS = ("refill", "chunks")
+BATCH_SCHEDULERS = ("chunks", "refill", "loop")
 DEFAULT_CONFIG = "r19_3quad"
 QUADROTOR_BODY_RADIUS = 0.275  # m: arm length plus a propeller radius, for formation spacing
 
@@ -190,9 +190,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         doc="lanes: problems solved at once (one shape; pads repeat a problem)"),
         "scheduler": F("str", "chunks", choices=BATCH_SCHEDULERS,
                        doc="'chunks': each chunk of lanes runs until its slowest problem "
-                           "stops; 'refill': a lane whose problem stopped takes the next one"),
+                           "stops; 'refill': a lane whose problem stopped takes the next one; "
+                           "'loop': single solves, `threads` at a time (one device)"),
         "refill_every": F("int", 4, low=1, high=100000,
                           doc="'refill': outer iterations per compiled call between refills"),
+        "threads": F("int", 0, low=0, high=1024,
+                     doc="'loop': host threads solving at once (0: one per CPU core)"),
     },
 }
 BATCH_RANGES = ("radius", "height", "azimuth_offset", "cable_length", "goal_distance",

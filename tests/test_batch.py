@@ -13,6 +13,7 @@ import os
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -89,6 +90,7 @@ def test_sampler_ranges_and_reproducibility():
     (["batch.chunk_size=0"], "batch.chunk_size"),
     (["batch.scheduler=greedy"], "batch.scheduler"),
     (["batch.refill_every=0"], "batch.refill_every"),
+    (["batch.threads=-1"], "batch.threads"),
     (["batch.bogus=1"], "batch.bogus"),
 ])
 def test_bad_batch_sections(extra, field):
@@ -97,6 +99,12 @@ def test_bad_batch_sections(extra, field):
     with pytest.raises(ConfigError, match="cable_length"):
         jaxadmm.load_config(DI3, SMALL + ["batch.radius=[0.5, 2.0]",
                                           "batch.cable_length=[1.5, 3.0]"])
+
+
+def test_loop_scheduler_runs_on_one_device():
+    d = jax.devices()[0]
+    with pytest.raises(ConfigError, match=r"batch\.scheduler: 'loop' runs on one device"):
+        batch.solve_batch(config(), 2, devices=[d, d], scheduler="loop", progress=False)
 
 
 # --- solves --------------------------------------------------------------------------------
@@ -110,7 +118,9 @@ def results():
                                  scheduler="refill"),
             4: batch.solve_batch(c, NUM, seed=SEED, chunk_size=4, progress=False),
             "chunks": batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False,
-                                        scheduler="chunks")}
+                                        scheduler="chunks"),
+            "loop": batch.solve_batch(c, NUM, seed=SEED, progress=False, scheduler="loop",
+                                      chunk_size=3)}
 
 
 def test_batched_equals_single_solves(results):
@@ -122,6 +132,11 @@ def test_batched_equals_single_solves(results):
     arrays = r.arrays()
     for i, cfg in enumerate(batch.problem_configs(r.config, r.samples)):
         one = jaxadmm.solve(cfg)
+        # the loop scheduler calls the single solve's own executable: exactly equal
+        looped = results["loop"].solutions[i]
+        assert (looped.status, looped.outer_iterations) == (one.status, one.outer_iterations)
+        for k in FIELDS:
+            np.testing.assert_array_equal(getattr(looped, k), getattr(one, k), err_msg=k)
         got = r.solutions[i]
         assert (got.status, got.outer_iterations) == (one.status, one.outer_iterations)
         for k in FIELDS:
@@ -158,6 +173,11 @@ def test_lanes_refill_and_chunks_agree(results):
     assert r.lane_utilisation == pytest.approx(outer.sum() / r.lane_iterations)
     assert r.summary()["lane_utilisation"] == r.lane_utilisation
     assert r.summary()["scheduler"] == "refill"
+    # the loop scheduler computes exactly what the problems need
+    lp = results["loop"]
+    assert lp.lane_iterations == outer.sum() and lp.lane_utilisation == 1.0
+    for k in a:
+        np.testing.assert_allclose(lp.arrays()[k], a[k], rtol=0, atol=1e-8, err_msg=k)
     # the chunk never exceeds the number of problems
     assert batch.chunk_shape(3, 64, 1) == 3 and batch.chunk_shape(3, 64, 4) == 4
     assert batch.chunk_shape(100, 64, 3) == 66

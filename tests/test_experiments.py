@@ -76,11 +76,12 @@ def test_bench_quick():
 
     rows = bench.main(["--quick"])
     methods = [r["method"] for r in rows]
-    assert methods[-4:] == ["jaxadmm joint (loop)", "jaxadmm admm (loop)",
-                            "jaxadmm admm (batch 2, chunks)", "jaxadmm admm (batch 2, refill)"]
+    assert methods[-5:-1] == ["jaxadmm joint (loop)", "jaxadmm admm (loop)",
+                              "jaxadmm admm (batch 2, chunks)", "jaxadmm admm (batch 2, refill)"]
+    assert methods[-1].startswith("jaxadmm admm (batch 2, loop ×")
     assert all(r["problems_per_s"] > 0 for r in rows)
-    assert 0 < rows[-1]["lane_utilisation"] <= 1
-    joint = rows[-4]
+    assert 0 < rows[-2]["lane_utilisation"] <= 1 and rows[-1]["lane_utilisation"] == 1
+    joint = rows[-5]
     assert joint["success"] == 1.0
     if methods[0] == "casadi+ipopt (loop)":  # the joint solve reaches Ipopt's cost or better
         assert joint["median_cost_gap"] < 0.05
