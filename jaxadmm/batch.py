@@ -30,6 +30,9 @@ number of problems) run the ADMM solve vmapped over the problem axis of `TeamDat
 initial guesses, the ADMM settings shared; memory is bounded by the C lanes. Three schedulers
 (`batch.scheduler`):
 
+- "chunks" (default): `jax.jit(jax.vmap(admm.solve))` per chunk of C problems; the batched
+  `lax.while_loop` runs until every lane of the chunk has stopped (each lane is frozen where it
+  stopped), so every problem of a chunk costs as much as the slowest one.
 - "refill": the solve is split into `admm.init` / `admm.step` / `admm.finish`
   (`lane_functions`). One compiled call advances every lane by `batch.refill_every` outer
   iterations (a lane whose problem stopped is left as it is); then the host reads the lanes'
@@ -37,20 +40,17 @@ initial guesses, the ADMM settings shared; memory is bounded by the C lanes. Thr
   (initialised C at a time, ahead of need) into the freed lanes. A slow problem holds one lane,
   not the batch: the lanes compute about Σ outer iterations / C steps instead of the slowest
   problem's count for every chunk (`BatchResult.lane_utilisation` reports the ratio).
-- "chunks" (default): `jax.jit(jax.vmap(admm.solve))` per chunk of C problems; the batched
-  `lax.while_loop` runs until every lane of the chunk has stopped (each lane is frozen where it
-  stopped), so every problem of a chunk costs as much as the slowest one.
 - "loop": no vmap; the single-problem `admm.solve` (the executable `jaxadmm.solve` compiles,
   so the results are the single solves' exactly) called on every problem from `batch.threads`
   host threads at once (default one per CPU core). On a CPU, where vmap of these small
   matrices does not amortise XLA's per-operation cost, this is the fastest (README); one
   device only.
 
-Either way a problem's result equals a single solve of the same config up to rounding
-(`tests/test_batch.py` checks 1e-8 on double integrators; the batched XLA kernels round
-differently, and on the quadrotor problem that difference, 1e-8 relative after the first
-outer iteration, can grow over many outer iterations as any perturbation of these sensitive
-solves does). Inside an outer iteration the inner iLQR solves run to a cost tolerance, so
+With chunks or refill a problem's result equals a single solve of the same config up to
+rounding (`tests/test_batch.py` checks 1e-8 on double integrators and on 3 quadrotor
+formations; the batched XLA kernels round differently, and ADMM amplifies that difference
+about 10⁷-fold before it stops, so a few of 256 quadrotor problems differ by up to 6e-7);
+with loop exactly. Inside an outer iteration the inner iLQR solves run to a cost tolerance, so
 under vmap they wait for the slowest agent of the slowest lane: batches cap them
 (`solver.inner_max_iterations`, with a larger `solver.inner_first_max_iterations` for the
 first outer iteration): `BATCH_CAPS` below. `TUNED` is the ADMM schedule the batch
