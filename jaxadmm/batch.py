@@ -433,19 +433,19 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
     put = _placer(devs)
     clock = {"build": time.perf_counter() - t_build0, "compile": 0.0, "solve": 0.0}
 
+    def problem(i):
+        """Host inputs (data, UL0, UA0) of problem i."""
+        t, data, guess = tm.from_config(configs[i])
+        if t != team:  # only numbers may differ between the problems of a batch
+            raise ConfigError(f"{config.source}: sampled problems differ in structure")
+        return data, np.asarray(guess.UL), np.asarray(guess.UA)
+
     def group(idx):
-        """Device inputs (data, UL0, UA0) of the problems idx, padded to C lanes by repeating
-        the last one."""
+        """Device inputs of the problems idx, stacked and padded to C lanes by repeating the
+        last one."""
         t0 = time.perf_counter()
         idx = list(idx) + [idx[-1]] * (C - len(idx))
-        built = [tm.from_config(configs[i]) for i in idx]
-        for t, _, _ in built:
-            if t != team:  # only numbers may differ between the problems of a batch
-                raise ConfigError(f"{config.source}: sampled problems differ in structure")
-        data = _stack([b[1] for b in built])
-        UL = np.stack([np.asarray(b[2].UL) for b in built])
-        UA = np.stack([np.asarray(b[2].UA) for b in built])
-        out = put((data, UL, UA))
+        out = put(_stack([problem(i) for i in idx]))
         clock["build"] += time.perf_counter() - t0
         return out
 
@@ -479,7 +479,7 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
             lane_iterations = _run_chunks(team, static, settings, num, C, group, call, lanes,
                                           bar)
         elif scheduler == "loop":
-            lane_iterations = _run_loop(team, static, settings, configs,
+            lane_iterations = _run_loop(team, static, settings, num, problem,
                                         config.batch["threads"] or os.cpu_count() or 1, put,
                                         clock, lanes, bar)
         else:
@@ -518,17 +518,12 @@ def _run_chunks(team, static, settings, num, C, group, call, lanes, bar):
     return work
 
 
-def _run_loop(team, static, settings, configs, threads, put, clock, lanes, bar):
+def _run_loop(team, static, settings, num, problem, threads, put, clock, lanes, bar):
     """The single-problem `admm.solve` (the executable `jaxadmm.solve` compiles), called on
     each problem from `threads` host threads at once: nothing waits for another problem.
     Solve time is the wall time of the calls. -> outer iterations computed."""
     t0 = time.perf_counter()
-    inputs = []
-    for c in configs:
-        t, data, guess = tm.from_config(c)
-        if t != team:
-            raise ConfigError(f"{c.source}: sampled problems differ in structure")
-        inputs.append(put((data, guess.UL, guess.UA)))
+    inputs = [put(problem(i)) for i in range(num)]
     clock["build"] += time.perf_counter() - t0
     t0 = time.perf_counter()
     fn = admm.solve.lower(team, *inputs[0], settings, **static).compile()
@@ -542,7 +537,7 @@ def _run_loop(team, static, settings, configs, threads, put, clock, lanes, bar):
 
     t0 = time.perf_counter()
     with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
-        lanes[:] = list(pool.map(one, range(len(configs))))
+        lanes[:] = list(pool.map(one, range(num)))
     clock["solve"] += time.perf_counter() - t0
     return sum(int(s.outer_iterations) for s in lanes)
 
