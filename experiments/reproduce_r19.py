@@ -2,7 +2,8 @@
 parallel ADMM and the joint solve; a table beside the published outcome, and the figures.
 
     python experiments/reproduce_r19.py [--out runs/reproduce_r19]
-    python experiments/reproduce_r19.py --quick      # experiment B only (used by the tests)
+    python experiments/reproduce_r19.py --quick      # experiment B, sequential ADMM and joint
+                                                     # (used by the tests)
 """
 
 from __future__ import annotations
@@ -26,11 +27,13 @@ EXPERIMENTS = {
 }
 METHODS = ("admm", "admm-parallel", "joint")
 # "report": the configs as published (μ0, φ, tolerances of R19 section 3). "tuned": the same
-# problems with a gentler penalty schedule and tighter inner solves (see README, ADMM notes).
+# problems with a gentler penalty schedule, tighter inner solves and the team presolve (ADMM
+# starts from the best rigid-formation motion of the team; see README, ADMM notes).
 SCHEDULES = {
     "report": [],
     "tuned": ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3.0",
-              "solver.penalty_max=100", "solver.inner_cost_tolerance=1e-6"],
+              "solver.penalty_max=100", "solver.inner_cost_tolerance=1e-6",
+              "solver.presolve=true", "solver.presolve_cost=team"],
 }
 COMMON = ["solver.max_outer_iterations=300", "solver.constraint_tolerance=1e-4"]
 
@@ -84,10 +87,11 @@ def table(rows) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="runs/reproduce_r19")
-    ap.add_argument("--quick", action="store_true", help="experiment B with ADMM and joint only")
+    ap.add_argument("--quick", action="store_true",
+                    help="experiment B with sequential ADMM (both schedules) and joint only")
     args = ap.parse_args(argv)
     if args.quick:
-        rows = run(("B",), ("admm", "joint"), pathlib.Path(args.out), ("report",))
+        rows = run(("B",), ("admm", "joint"), pathlib.Path(args.out))
     else:
         rows = run(tuple(EXPERIMENTS), METHODS, pathlib.Path(args.out))
     print(table(rows))

@@ -20,8 +20,9 @@ preallocated histories, over the pieces `init` -> `step` (while `running`) -> `f
 Local constraints of each body (`environment.py`: thrust, floor, ceiling, obstacles, taut
 cables, separation against the other agents' previous trajectories) are inequality terms of
 the same augmented Lagrangian, in that body's subproblem only. For the tension model,
-`team.position_copies` adds position copies (below) and `presolve=True` starts from the load
-solved alone (`presolve_load`).
+`team.position_copies` adds position copies (below). `presolve="load"` starts from the load
+solved alone, `presolve="team"` from the best rigid-formation motion of the whole team
+(`presolve_load`).
 """
 
 from __future__ import annotations
@@ -284,13 +285,21 @@ class LoadSubproblem:
 
 # --- load presolve (RAL20) ----------------------------------------------------------------
 
+class CarriedAgents(NamedTuple):
+    """body: the agents' BodyData (leading axis b); x0: (b, nx) their initial states."""
+
+    body: BodyData
+    x0: jax.Array
+
+
 class LoadAloneData(NamedTuple):
     """body: the load's BodyData; offsets: (b, d) agent minus load positions of the formation;
-    env: the Environment."""
+    env: the Environment; agents: CarriedAgents (used by `carried_agents`)."""
 
     body: BodyData
     offsets: jax.Array
     env: Any
+    agents: CarriedAgents | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -334,25 +343,85 @@ class LoadAlone:
         return envm.load_terminal(t.limits, d.env, t.load, x)
 
 
-def presolve_load(team: tm.Team, data: tm.TeamData, UL0, UA0, max_outer_iterations: int = 10):
-    """Initial trajectories for ADMM: the load solved alone (`LoadAlone`), the agents placed
-    around it in the formation (positions and velocities of the load plus their offsets), their
-    cable inputs set to the load's (tension model). -> (XL, XA), UL, UA."""
-    offsets = data.x0_agents[:, : team.dim] - data.x0_load[None, : team.dim]
-    pre = auglag.solve(LoadAlone(team), LoadAloneData(data.load, offsets, data.env),
-                       data.x0_load, UL0, auglag.Settings(constraint_tolerance=1e-6),
-                       max_outer_iterations, 100)
-    d, nu_act = team.dim, team.agent.n_act
-    v0 = 7 if isinstance(team.agent, Quadrotor) else d  # first velocity entry
-    XA = jnp.broadcast_to(data.x0_agents[:, None], (team.num_agents,) + (pre.X.shape[0],
-                                                                       team.agent.nx))
-    XA = XA.at[:, :, :d].set(pre.X[None, :, :d] + offsets[:, None])
-    XA = XA.at[:, :, v0:v0 + d].set(jnp.broadcast_to(pre.X[None, :, d:2 * d], XA[..., :d].shape))
-    if team.cable_model == "tension":
-        UA = UA0.at[:, :, nu_act].set(pre.U.T)
+def carried_agents(team: tm.Team, d: LoadAloneData, x_load, u_load, level: bool = False):
+    """The agents carried rigidly with the load at one knot: the states and controls that
+    make every agent i move exactly with the load (x_load: (nxL,), u_load: (nuL,)).
+
+    f_i: the force of cable i on the load (force model: u_load's columns; tension model:
+    γ_i along the formation's cable direction); a_L = g_L + Σ_i mask_i f_i / m_L. Agent i is
+    pulled by −f_i, so its actuators must supply F_i = m_i (a_L − g_i) + f_i. A double
+    integrator's actuation is F_i; a quadrotor's four rotors carry |F_i|/4 each (its tilt is
+    not modelled: attitude and body rates stay at x0), or with `level` the vertical part
+    F_i,z/4, what its level rollout can use (the warm start handed to ADMM: thrust for the
+    horizontal part would only lift a level quadrotor). -> xa: (b, nx), ua: (b, nu).
+    """
+    t, b, dim = team, team.num_agents, team.dim
+    P = d.body.params
+    if t.cable_model == "force":
+        f = u_load.reshape(b, dim)
+        cable = -f
     else:
-        forces = pre.U.reshape(pre.U.shape[0], team.num_agents, d)
-        UA = UA0.at[:, :, nu_act:].set(-jnp.transpose(forces, (1, 0, 2)))
+        f = u_load[:, None] * d.offsets / jnp.linalg.norm(d.offsets, axis=1, keepdims=True)
+        cable = u_load[:, None]
+    acc = P.gravity + jnp.sum(P.cable_mask[:, None] * f, axis=0) / P.mass
+    A = d.agents.body.params
+    F = A.mass[:, None] * (acc[None] - A.gravity) + f
+    if isinstance(t.agent, Quadrotor):
+        if level:  # what a level rotor disc can carry: the vertical part
+            thrust = F[:, 2]
+        else:
+            thrust = jnp.sqrt(jnp.sum(F**2, axis=1) + 1e-12)
+        act = jnp.broadcast_to(thrust[:, None] / 4, (b, 4))
+        v0 = 7
+    else:
+        act, v0 = F, dim
+    xa = d.agents.x0.at[:, :dim].set(x_load[None, :dim] + d.offsets)
+    xa = xa.at[:, v0:v0 + dim].set(jnp.broadcast_to(x_load[None, dim:2 * dim], (b, dim)))
+    return xa, jnp.concatenate([act, cable], axis=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class TeamCarried(LoadAlone):
+    """`LoadAlone` with the whole team's cost: the load's residuals and every agent's at the
+    states and controls that carry it rigidly with the load (`carried_agents`). Its solution
+    is the best rigid-formation motion of the team (for double integrators an exact team
+    trajectory), so ADMM starts where the agents' costs have already shaped the load's path."""
+
+    def stage_residual(self, d: LoadAloneData, k, x, u):
+        xa, ua = carried_agents(self.team, d, x, u)
+        ra = jax.vmap(lambda body, xi, ui: self.team.agent_problem.stage_residual(
+            body, k, xi, ui))(d.agents.body, xa, ua)
+        return jnp.concatenate([super().stage_residual(d, k, x, u), ra.reshape(-1)])
+
+    def terminal_residual(self, d: LoadAloneData, x):
+        xa, _ = carried_agents(self.team, d, x, jnp.zeros((self.team.load.nu,), x.dtype))
+        ra = jax.vmap(self.team.agent_problem.terminal_residual)(d.agents.body, xa)
+        return jnp.concatenate([super().terminal_residual(d, x), ra.reshape(-1)])
+
+
+PRESOLVES = ("none", "load", "team")
+
+
+def presolve_load(team: tm.Team, data: tm.TeamData, UL0, UA0, max_outer_iterations: int = 10,
+                  cost: str = "load"):
+    """Initial trajectories for ADMM: the load solved alone (`LoadAlone`, cost "load") or with
+    the carried agents' costs (`TeamCarried`, cost "team"), the agents placed around it in the
+    formation (positions and velocities of the load plus their offsets), their cable inputs set
+    to the load's (and, for "team", their actuation to `carried_agents`' with level=True).
+    -> (XL, XA), UL, UA."""
+    offsets = data.x0_agents[:, : team.dim] - data.x0_load[None, : team.dim]
+    problem = TeamCarried(team) if cost == "team" else LoadAlone(team)
+    agents = CarriedAgents(data.agents, data.x0_agents)
+    d = LoadAloneData(data.load, offsets, data.env, agents)
+    pre = auglag.solve(problem, d, data.x0_load, UL0, auglag.Settings(constraint_tolerance=1e-6),
+                       max_outer_iterations, 100)
+    XA, UA = jax.vmap(lambda x, u: carried_agents(team, d, x, u, level=True))(
+        pre.X[:-1], pre.U)
+    XAN, _ = carried_agents(team, d, pre.X[-1], pre.U[-1])
+    XA = jnp.concatenate([jnp.transpose(XA, (1, 0, 2)), XAN[:, None]], axis=1)
+    UA = jnp.transpose(UA, (1, 0, 2))
+    if cost != "team":  # the agents' own actuation guess is kept
+        UA = UA.at[:, :, : team.agent.n_act].set(UA0[:, :, : team.agent.n_act])
     return (pre.X, XA), pre.U, UA
 
 
@@ -484,18 +553,22 @@ def solve_load(team, data, XA, UA, lam, mu, UL, settings, cap, inner_max_iterati
 
 def init(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Settings(),
          max_outer_iterations: int = 30, store_iterates: bool = False, X0=None,
-         presolve: bool = False) -> State:
+         presolve: bool | str = False) -> State:
     """The state before the first outer iteration, from the initial controls UL0: (N-1, nuL),
     UA0: (b, N-1, nu).
 
     X0: None (the first subproblems see the joint rollout of the initial controls) or
     (XL0: (N, nxL), XA0: (b, N, nx)) initial trajectories seen instead; the initial controls
     remain the subproblems' warm starts.
-    presolve: start from `presolve_load` (the load solved alone, the agents in formation around it).
-    max_outer_iterations (static) sizes the histories.
+    presolve: "none" (or False), "load" (or True: start from `presolve_load`, the load solved
+    alone, the agents in formation around it) or "team" (the same with the carried agents'
+    costs, `TeamCarried`). max_outer_iterations (static) sizes the histories.
     """
-    if presolve:
-        X0, UL0, UA0 = presolve_load(team, data, UL0, UA0)
+    presolve = {False: "none", True: "load"}.get(presolve, presolve)
+    if presolve not in PRESOLVES:
+        raise ValueError(f"presolve: must be one of {PRESOLVES}; got {presolve!r}")
+    if presolve != "none":
+        X0, UL0, UA0 = presolve_load(team, data, UL0, UA0, cost=presolve)
     XL0, XA0 = tm.simulate(team, data, UL0, UA0) if X0 is None else X0
     UL0, UA0 = extend_controls(team, UL0, UA0, XL0, XA0)
     c0 = constraint_values(team, data, XL0, UL0, XA0, UA0)
@@ -600,7 +673,7 @@ def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
 def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Settings(),
           order: str = "load_first", schedule: str = "geometric", max_outer_iterations: int = 30,
           inner_max_iterations: int = 100, store_iterates: bool = False,
-          progress: bool = False, X0=None, presolve: bool = False) -> Solution:
+          progress: bool = False, X0=None, presolve: bool | str = False) -> Solution:
     """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu): `init`, then `step`
     in one `lax.while_loop` while `running`, then `finish` (X0, presolve: see `init`)."""
     s = init(team, data, UL0, UA0, settings, max_outer_iterations, store_iterates, X0, presolve)

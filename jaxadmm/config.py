@@ -25,6 +25,7 @@ METHODS = ("admm", "admm-parallel", "joint", "rounds")
 GUESSES = ("static", "hover", "constant", "uniform", "trim")
 FORMATION_PRESETS = ("ral20",)
 PENALTY_SCHEDULES = ("geometric", "adaptive")
+PRESOLVE_COSTS = ("load", "team")
 BATCH_SCHEDULERS = ("chunks", "refill", "loop")
 DEFAULT_CONFIG = "r19_3quad"
 QUADROTOR_BODY_RADIUS = 0.275  # m: arm length plus a propeller radius, for formation spacing
@@ -134,6 +135,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         doc="method 'rounds' (RAL20's variant): communication rounds"),
         "presolve": F("bool", False, doc="ADMM starts from the load solved alone, the agents "
                                          "carried around it in formation (RAL20)"),
+        "presolve_cost": F("str", "load", choices=PRESOLVE_COSTS,
+                           doc="whose costs the presolve minimises: 'load' (the load's own) or "
+                               "'team' (the load's and the carried agents')"),
         "joint_penalty_initial": F("float", 1.0, **POS, doc="joint AL-iLQR: first penalty"),
         "joint_penalty_scaling": F("float", 10.0, low=1.0, doc="joint AL-iLQR: growth"),
         "joint_inner_max_iterations": F("int", 200, low=1, high=100000),

@@ -138,13 +138,19 @@ def joint_settings(config: Config) -> auglag.Settings:
     )
 
 
+def presolve_mode(config: Config) -> str:
+    """admm.init's presolve: "none", or solver.presolve_cost when solver.presolve is on."""
+    s = config.solver
+    return s["presolve_cost"] if s["presolve"] else "none"
+
+
 def admm_static(config: Config, method: str, progress: bool = False) -> dict:
     s = config.solver
     return dict(order="load_first" if method == "admm" else "agents_first",
                 schedule=s["penalty_schedule"], max_outer_iterations=s["max_outer_iterations"],
                 inner_max_iterations=max(s["inner_max_iterations"],
                                          s["inner_first_max_iterations"]),
-                store_iterates=s["store_iterates"], progress=progress, presolve=s["presolve"])
+                store_iterates=s["store_iterates"], progress=progress, presolve=presolve_mode(config))
 
 
 def _timed_compile(fn, *args, **static):

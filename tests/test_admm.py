@@ -13,10 +13,11 @@ from conftest import CONFIGS
 import reference_sim
 
 
-# the gentler schedule of experiments/reproduce_r19.py ("tuned")
-TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3.0", "solver.penalty_max=1e4",
+# the gentler schedule of experiments/reproduce_r19.py ("tuned"), with its team presolve
+TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3.0", "solver.penalty_max=100",
          "solver.inner_cost_tolerance=1e-6", "solver.max_outer_iterations=100",
-         "solver.constraint_tolerance=1e-4"]
+         "solver.constraint_tolerance=1e-4", "solver.presolve=true",
+         "solver.presolve_cost=team"]
 
 
 @pytest.fixture(scope="module")
@@ -64,13 +65,11 @@ def test_joint_matches_the_ipopt_optimum(di3_joint):
     assert di3_joint.max_violation < 1e-5
 
 
-def test_admm_cost_close_to_joint(di3_admm, di3_joint):
+def test_admm_cost_within_one_percent_of_joint(di3_admm, di3_joint):
     _, sol, _ = di3_admm
     gap = sol.cost / di3_joint.cost - 1.0
     assert gap >= -1e-3          # the joint optimum is a lower bound here
-    # measured +2.3 % (sequential ADMM stops in a nearby local optimum); the 1 % target of the
-    # issue is not met, see README "ADMM against the joint solve"
-    assert gap <= 0.03
+    assert gap <= 0.01           # measured +0.013 % (+2.3 % without the team presolve)
 
 
 def test_parallel_admm_on_b_is_within_one_percent(di3_joint):
@@ -78,6 +77,34 @@ def test_parallel_admm_on_b_is_within_one_percent(di3_joint):
     sol = jaxadmm.solve(config, "admm-parallel")
     assert sol.converged
     assert sol.cost <= 1.01 * di3_joint.cost
+
+
+@pytest.mark.parametrize("cable_model", ["force", "tension"])
+def test_team_presolve_is_an_exact_rigid_team_motion(cable_model):
+    # double integrators carried rigidly: the team rollout of the presolve's controls gives
+    # back its trajectories, and every coupling constraint holds (forces, tensions, lengths)
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
+                                 [f"problem.cable_model={cable_model}"])
+    team, data, guess = tm.from_config(config)
+    (XL, XA), UL, UA = admm.presolve_load(team, data, guess.UL, guess.UA, cost="team")
+    XL_sim, XA_sim = tm.simulate(team, data, UL, UA)
+    np.testing.assert_allclose(XL_sim, XL, atol=1e-10)
+    np.testing.assert_allclose(XA_sim, XA, atol=1e-10)
+    c = admm.constraint_values(team, data, XL, UL, XA, UA)
+    assert float(admm.max_violation(c)) < 1e-9
+    np.testing.assert_allclose(XL[-1, :3], [10.0, 0.0, 0.0], atol=1e-3)  # near its goal (soft)
+    # a feasible team motion, so no cheaper than the joint optimum (force model: 3.434193,
+    # Ipopt; tension model: 3.626145, joint AL-iLQR). The force model's optimum keeps the
+    # formation: the presolve is within 0.1 % of it (measured +0.012 %); the tension model's
+    # does not quite (measured +1.2 %).
+    cost = float(tm.team_cost(team, data, XL, UL, XA, UA))
+    optimum, above = {"force": (3.434193, 1.001), "tension": (3.626145, 1.02)}[cable_model]
+    assert optimum * (1 - 1e-6) <= cost <= optimum * above
+
+
+def test_presolve_cost_is_checked():
+    with pytest.raises(jaxadmm.ConfigError, match="solver.presolve_cost"):
+        jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", ["solver.presolve_cost=agents"])
 
 
 def small_team(b, agent="double_integrator"):
@@ -129,9 +156,26 @@ def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
     arrays, summary = io.load_result(jaxadmm.save(sol, tmp_path / "tension"))
     assert arrays["load_controls"].shape == (10, 3) and arrays["agent_controls"].shape[-1] == 4
     sim = reference_sim.resimulate(arrays, summary["model"])
-    assert sim["max_state_error"] < 1e-8
+    # in the tension model each body's dynamics read the other cable ends' positions, which
+    # ADMM takes from the other block's latest trajectory: the joint re-simulation agrees to
+    # the last outer iteration's change (measured 4e-6 m; below 1e-8 without the presolve)
+    assert sim["max_state_error"] < 1e-5
     assert sim["cable_length_error"].max() < 1e-4
     # equal tensions at both ends of every cable
     np.testing.assert_allclose(arrays["load_controls"].T, arrays["agent_controls"][:, :, 3],
                                atol=1e-3)
     np.testing.assert_allclose(sol.load_states[-1, :3], [10.0, 0.0, 0.0], atol=1e-2)
+
+
+def test_tension_model_sequential_admm_with_team_presolve_is_near_the_joint_optimum():
+    # without a presolve this stalls at max|c| ~ 3e-3 (see README); measured +0.7 %
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
+                                 TUNED + ["problem.cable_model=tension",
+                                          "solver.max_outer_iterations=100"])
+    sol = jaxadmm.solve(config, "admm")
+    # the joint solve with its own settings (TUNED's penalty cap of 100 would stop it short)
+    ref = jaxadmm.solve(jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
+                                            ["problem.cable_model=tension"]), "joint")
+    assert sol.converged and ref.converged
+    assert sol.max_violation <= 1e-4
+    assert ref.cost * (1 - 1e-3) <= sol.cost <= 1.01 * ref.cost

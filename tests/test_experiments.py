@@ -15,6 +15,10 @@ def test_reproduce_r19_quick(tmp_path):
     rows = reproduce_r19.main(["--quick", "--out", str(tmp_path)])
     by_method = {r["method"]: r for r in rows}
     assert by_method["joint"]["status"] == "converged"
+    # the tuned schedule (team presolve) meets the 1 % optimality on B
+    tuned = by_method["admm (tuned)"]
+    assert tuned["status"] == "converged" and tuned["violation"] <= 1e-4
+    assert tuned["cost"] <= 1.01 * by_method["joint"]["cost"]
     assert (tmp_path / "r19_3di_3d" / "violation_all.png").stat().st_size > 1000
     assert (tmp_path / "r19_3di_3d" / "admm-report" / "summary.json").exists()
 
