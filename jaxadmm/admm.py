@@ -283,7 +283,7 @@ class LoadSubproblem:
                              "load_ineq_N"))
 
 
-# --- load presolve (RAL20) ----------------------------------------------------------------
+# --- presolves: the load alone (RAL20), or the team carried rigidly ----------------
 
 class CarriedAgents(NamedTuple):
     """body: the agents' BodyData (leading axis b); x0: (b, nx) their initial states."""

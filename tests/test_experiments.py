@@ -23,6 +23,18 @@ def test_reproduce_r19_quick(tmp_path):
     assert (tmp_path / "r19_3di_3d" / "admm-report" / "summary.json").exists()
 
 
+def test_presolve_quick():
+    import presolve
+
+    rows, robust = presolve.main(["--quick"])
+    by_mode = {r["presolve"]: r for r in rows}
+    assert set(by_mode) == {"none", "load", "team"}
+    assert by_mode["team"]["status"] == 0 and abs(by_mode["team"]["gap"]) <= 0.01
+    assert all(r["solve_ms"] > 0 for r in rows)
+    team = [r for r in robust if r["presolve"] == "team"]
+    assert team and all(r["converged"] == r["starts"] for r in team)
+
+
 def test_bench_ilqr_quick():
     import bench_ilqr
 
