@@ -88,7 +88,8 @@ def run(names, sigmas, starts: int, repeats: int, robust_modes=tuple(MODES)):
 
 
 def tables(rows, robust) -> str:
-    out = ["| problem | presolve | status | outer it. | cost | vs joint | solve [ms] | compile + first call [s] |",
+    out = ["| problem | presolve | status | outer it. | cost | vs joint | solve [ms] "
+           "| compile + first call [s] |",
            "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['problem']} | {r['presolve']} | {r['status']} | {r['outer']} | "
