@@ -150,7 +150,8 @@ def admm_static(config: Config, method: str, progress: bool = False) -> dict:
                 schedule=s["penalty_schedule"], max_outer_iterations=s["max_outer_iterations"],
                 inner_max_iterations=max(s["inner_max_iterations"],
                                          s["inner_first_max_iterations"]),
-                store_iterates=s["store_iterates"], progress=progress, presolve=presolve_mode(config))
+                store_iterates=s["store_iterates"], progress=progress,
+                presolve=presolve_mode(config))
 
 
 def _timed_compile(fn, *args, **static):
