@@ -15,6 +15,7 @@ import sys
 import time
 
 from benchtools import median_time
+from reproduce_r19 import COMMON, SCHEDULES
 
 import jaxadmm
 from jaxadmm import admm, joint, solver
@@ -23,9 +24,8 @@ from jaxadmm import team as tm
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3.0", "solver.penalty_max=1e4",
-         "solver.inner_cost_tolerance=1e-6", "solver.constraint_tolerance=1e-4",
-         "solver.max_outer_iterations=100"]
+# the tuned schedule of experiments/reproduce_r19.py, with its team presolve
+TUNED = COMMON + SCHEDULES["tuned"]
 
 
 def jax_rows(config, repeats, methods=("admm", "admm-parallel", "joint"), label=""):
@@ -84,7 +84,7 @@ def main(argv=None):
     repeats = 1 if args.quick else args.repeats
     config = jaxadmm.load_config(args.config, ["problem.knots=6"] if args.quick else [])
     rows = jax_rows(config, repeats)
-    if not args.quick:  # the gentler schedule of experiments/reproduce_r19.py
+    if not args.quick:
         tuned = jaxadmm.load_config(args.config, TUNED)
         rows += jax_rows(tuned, repeats, ("admm", "admm-parallel"), " (tuned)")
     if not args.quick:

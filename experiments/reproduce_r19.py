@@ -27,11 +27,13 @@ EXPERIMENTS = {
 }
 METHODS = ("admm", "admm-parallel", "joint")
 # "report": the configs as published (μ0, φ, tolerances of R19 section 3). "tuned": the same
-# problems with a gentler penalty schedule, tighter inner solves and the team presolve (ADMM
-# starts from the best rigid-formation motion of the team; see README, ADMM notes).
+# problems with small penalties held for 50 outer iterations (the Newton rows smaller still),
+# then a gentle growth, tighter inner solves and the team presolve (ADMM starts from the best
+# rigid-formation motion of the team; see README, ADMM notes).
 SCHEDULES = {
     "report": [],
-    "tuned": ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3.0",
+    "tuned": ["solver.penalty_initial=1e-2", "solver.newton_penalty_ratio=0.03",
+              "solver.penalty_hold_iterations=50", "solver.penalty_scaling=1.3",
               "solver.penalty_max=100", "solver.inner_cost_tolerance=1e-6",
               "solver.presolve=true", "solver.presolve_cost=team"],
 }

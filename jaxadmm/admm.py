@@ -9,6 +9,16 @@ One outer iteration (order "load_first", R19 Algorithm 1):
    call (agents couple only through the load, so this equals solving them one after another);
 3. λ ← clip(λ + μ∘c, ±λ_max); μ ← min(φμ, μ_max) (or residual balancing, see `Settings`).
 
+Penalties. The bodies are stiffly coupled (rigid cable lengths, equal and opposite forces),
+and a large μ makes each block cling to the other's last iterate: ADMM then becomes primal
+feasible in a few iterations and creeps toward stationarity for thousands (on R19 C, at
+μ = 100 it stopped at +5 % over the joint optimum with its inner solves stalled; at μ = 1 it
+had gained only 0.5 % after 3000 iterations). With small penalties the multipliers move the
+bodies to the optimum quickly, but feasibility is slow. Hence `penalty_hold`: outer iterations
+at small initial penalties (the Newton rows smaller still, `newton_penalty_ratio`: on C a
+penalty on them above 1e-3 was what slowed the team most), then the geometric growth to
+feasibility from multipliers that are already close.
+
 Order "agents_first" (R19 Algorithm 2, "parallel") solves the agents against the previous load
 first. Primal residual: max|c|. Dual residual (Boyd et al., in constraint space): the change of
 the constraint values caused by the second block's update, μ∘(c(B1⁺, B2⁺) − c(B1⁺, B2)).
@@ -432,6 +442,10 @@ class Settings(NamedTuple):
 
     dual_tolerance: stop needs dual ≤ dual_tolerance·max(1, max|λ|).
     inner_iterations / inner_first_iterations: iLQR caps per subproblem and outer iteration.
+    newton_penalty_ratio: the initial penalty of the Newton rows (force or tension equality of
+    each cable) is penalty_initial·ratio; every other row starts at penalty_initial.
+    penalty_hold: the penalties stay at their initial values for this many outer iterations
+    before the schedule changes them (see the module docstring).
     Adaptive penalty (schedule "adaptive"): if primal > balance·dual·scale, μ ← μ·adapt_factor;
     if dual > balance·primal·scale, μ ← μ/adapt_factor; at most max_penalty_changes times.
     """
@@ -441,6 +455,8 @@ class Settings(NamedTuple):
     penalty_initial: Any = 1.0
     penalty_scaling: Any = 10.0
     penalty_max: Any = 1e8
+    newton_penalty_ratio: Any = 1.0
+    penalty_hold: Any = 0
     lambda_max: Any = 1e8
     inner: ilqr.Settings = ilqr.Settings(cost_tolerance=1e-4)
     inner_iterations: Any = 100
@@ -575,6 +591,8 @@ def init(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: Settings = Settin
     dtype = XL0.dtype
     lam0 = jax.tree.map(jnp.zeros_like, c0)
     mu0 = jax.tree.map(lambda a: jnp.full_like(a, settings.penalty_initial), c0)
+    newton = mu0.stage[..., :-1] * settings.newton_penalty_ratio  # the last column: distance
+    mu0 = mu0._replace(stage=mu0.stage.at[..., :-1].set(newton))
     nan = jnp.full((max_outer_iterations,), jnp.nan, dtype)
     hist = History(nan, nan, nan, nan, nan, nan, jnp.zeros((max_outer_iterations,), jnp.int32))
     iterates = None
@@ -622,6 +640,9 @@ def step(team: tm.Team, data: tm.TeamData, s: State, settings: Settings = Settin
         factor = jnp.where(grow, settings.adapt_factor,
                            jnp.where(shrink, 1.0 / settings.adapt_factor, 1.0))
         changes = s.changes + (grow | shrink).astype(jnp.int32)
+    held = s.outer + 1 < settings.penalty_hold
+    factor = jnp.where(held, 1.0, factor)
+    changes = jnp.where(held, s.changes, changes)
     mu = jax.tree.map(lambda m: jnp.minimum(m * factor, settings.penalty_max), s.mu)
 
     ul, ua = model_controls(team, L.U, A.U)

@@ -120,6 +120,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "penalty_scaling": F("float", 10.0, low=1.0),
         "penalty_max": F("float", 1e8, **POS),
         "penalty_schedule": F("str", "geometric", choices=PENALTY_SCHEDULES),
+        "penalty_hold_iterations": F("int", 0, low=0, high=100000,
+                                     doc="ADMM: outer iterations at the initial penalties "
+                                         "before the schedule starts"),
+        "newton_penalty_ratio": F("float", 1.0, **POS,
+                                  doc="ADMM: initial penalty of the force (or tension) "
+                                      "equality rows relative to penalty_initial"),
         "inner_max_iterations": F("int", 100, low=1, high=100000),
         "inner_first_max_iterations": F("int", 0, low=0, high=100000,
                                         doc="cap of the first outer iteration (0: the same)"),

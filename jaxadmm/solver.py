@@ -122,7 +122,9 @@ def admm_settings(config: Config) -> admm.Settings:
     return admm.Settings(
         constraint_tolerance=s["constraint_tolerance"], dual_tolerance=s["dual_tolerance"],
         penalty_initial=s["penalty_initial"], penalty_scaling=s["penalty_scaling"],
-        penalty_max=s["penalty_max"], inner=ilqr.Settings(cost_tolerance=s["inner_cost_tolerance"]),
+        penalty_max=s["penalty_max"], newton_penalty_ratio=s["newton_penalty_ratio"],
+        penalty_hold=s["penalty_hold_iterations"],
+        inner=ilqr.Settings(cost_tolerance=s["inner_cost_tolerance"]),
         inner_iterations=s["inner_max_iterations"],
         inner_first_iterations=s["inner_first_max_iterations"] or s["inner_max_iterations"],
     )

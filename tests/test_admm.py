@@ -13,11 +13,13 @@ from conftest import CONFIGS
 import reference_sim
 
 
-# the gentler schedule of experiments/reproduce_r19.py ("tuned"), with its team presolve
-TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3.0", "solver.penalty_max=100",
-         "solver.inner_cost_tolerance=1e-6", "solver.max_outer_iterations=100",
-         "solver.constraint_tolerance=1e-4", "solver.presolve=true",
-         "solver.presolve_cost=team"]
+# the schedule of experiments/reproduce_r19.py ("tuned"): small penalties held for 50 outer
+# iterations, the Newton rows smaller still, then a gentle growth; with its team presolve
+TUNED = ["solver.penalty_initial=1e-2", "solver.newton_penalty_ratio=0.03",
+         "solver.penalty_hold_iterations=50", "solver.penalty_scaling=1.3",
+         "solver.penalty_max=100", "solver.inner_cost_tolerance=1e-6",
+         "solver.max_outer_iterations=300", "solver.constraint_tolerance=1e-4",
+         "solver.presolve=true", "solver.presolve_cost=team"]
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +71,36 @@ def test_admm_cost_within_one_percent_of_joint(di3_admm, di3_joint):
     _, sol, _ = di3_admm
     gap = sol.cost / di3_joint.cost - 1.0
     assert gap >= -1e-3          # the joint optimum is a lower bound here
-    assert gap <= 0.01           # measured +0.013 % (+2.3 % without the team presolve)
+    assert gap <= 0.01           # measured +0.0001 % (+0.013 % with the old schedule)
+
+
+def test_admm_on_c_is_within_one_percent_of_the_joint_solve():
+    # R19 C, 3 quadrotors: with the old schedule (μ growing to 100 within 10 iterations) ADMM
+    # stopped at 3.4627, +5 % over the joint solve's 3.297704 (see README, ADMM notes)
+    config = jaxadmm.load_config(CONFIGS / "r19_3quad.toml", TUNED)
+    sol = jaxadmm.solve(config, "admm")
+    joint = jaxadmm.solve(jaxadmm.load_config(CONFIGS / "r19_3quad.toml",
+                                              ["solver.max_outer_iterations=30"]), "joint")
+    assert sol.converged and sol.max_violation <= 1e-4
+    assert sol.max_cable_length_error_m <= 1e-4
+    np.testing.assert_allclose(sol.load_states[-1, :3], [10.0, 0.0, 0.0], atol=1e-2)
+    assert sol.cost <= 1.01 * joint.cost          # measured 3.290651, 0.2 % below it
+    assert sol.cost <= 1.01 * 3.372497            # Ipopt's best known optimum
+
+
+def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
+    team, data, guess = tm.from_config(config)
+    settings = admm.Settings(penalty_initial=1e-2, newton_penalty_ratio=0.25, penalty_hold=3,
+                             penalty_scaling=2.0, constraint_tolerance=0.0)
+    s = admm.init(team, data, guess.UL, guess.UA, settings, 6)
+    np.testing.assert_array_equal(s.mu.stage[..., :-1], 2.5e-3)   # force rows
+    np.testing.assert_array_equal(s.mu.stage[..., -1], 1e-2)      # cable length rows
+    np.testing.assert_array_equal(s.mu.terminal, 1e-2)
+    sol = admm.solve(team, data, guess.UL, guess.UA, settings, max_outer_iterations=6)
+    # the penalty each outer iteration used (the largest row): 3 held, then doubled each time
+    np.testing.assert_allclose(sol.history.penalty, [1e-2, 1e-2, 1e-2, 2e-2, 4e-2, 8e-2])
+    np.testing.assert_allclose(sol.mu.stage[..., :-1], 2.5e-3 * 16)
 
 
 def test_parallel_admm_on_b_is_within_one_percent(di3_joint):
@@ -158,7 +189,7 @@ def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
     sim = reference_sim.resimulate(arrays, summary["model"])
     # in the tension model each body's dynamics read the other cable ends' positions, which
     # ADMM takes from the other block's latest trajectory: the joint re-simulation agrees to
-    # the last outer iteration's change (measured 4e-6 m; below 1e-8 without the presolve)
+    # the last outer iteration's change (measured 2e-6 m; below 1e-8 without the presolve)
     assert sim["max_state_error"] < 1e-5
     assert sim["cable_length_error"].max() < 1e-4
     # equal tensions at both ends of every cable
@@ -168,10 +199,9 @@ def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
 
 
 def test_tension_model_sequential_admm_with_team_presolve_is_near_the_joint_optimum():
-    # without a presolve this stalls at max|c| ~ 3e-3 (see README); measured +0.7 %
+    # without a presolve this stalls at max|c| ~ 3e-3 (see README); measured +0.57 %
     config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
-                                 TUNED + ["problem.cable_model=tension",
-                                          "solver.max_outer_iterations=100"])
+                                 TUNED + ["problem.cable_model=tension"])
     sol = jaxadmm.solve(config, "admm")
     # the joint solve with its own settings (TUNED's penalty cap of 100 would stop it short)
     ref = jaxadmm.solve(jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
