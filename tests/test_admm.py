@@ -71,7 +71,7 @@ def test_admm_cost_within_one_percent_of_joint(di3_admm, di3_joint):
     _, sol, _ = di3_admm
     gap = sol.cost / di3_joint.cost - 1.0
     assert gap >= -1e-3          # the joint optimum is a lower bound here
-    assert gap <= 0.01           # measured +0.0001 % (+0.013 % with the old schedule)
+    assert gap <= 0.01           # measured +0.0002 % (+0.013 % with the old schedule)
 
 
 def test_admm_on_c_is_within_one_percent_of_the_joint_solve():
@@ -199,7 +199,7 @@ def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
 
 
 def test_tension_model_sequential_admm_with_team_presolve_is_near_the_joint_optimum():
-    # without a presolve this stalls at max|c| ~ 3e-3 (see README); measured +0.57 %
+    # without a presolve this diverges (see README); measured +0.57 %
     config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
                                  TUNED + ["problem.cable_model=tension"])
     sol = jaxadmm.solve(config, "admm")
