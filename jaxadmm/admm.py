@@ -12,8 +12,8 @@ One outer iteration (order "load_first", R19 Algorithm 1):
 Penalties. The bodies are stiffly coupled (rigid cable lengths, equal and opposite forces),
 and a large μ makes each block cling to the other's last iterate: ADMM then becomes primal
 feasible in a few iterations and creeps toward stationarity for thousands (on R19 C, at
-μ = 100 it stopped at +5 % over the joint optimum with its inner solves stalled; at μ = 1 it
-had gained only 0.5 % after 3000 iterations). With small penalties the multipliers move the
+μ = 100 it stopped at +5 % over the joint optimum with its inner solves stalled; at a constant
+μ = 1 it was still +5 % after 3000 iterations). With small penalties the multipliers move the
 bodies to the optimum quickly, but feasibility is slow. Hence `penalty_hold`: outer iterations
 at small initial penalties (the Newton rows smaller still, `newton_penalty_ratio`: on C a
 penalty on them above 1e-3 was what slowed the team most), then the geometric growth to

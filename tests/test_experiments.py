@@ -2,6 +2,7 @@
 
 import sys
 
+import numpy as np
 import pytest
 
 from conftest import ROOT
@@ -101,3 +102,14 @@ def test_bench_quick():
     assert joint["success"] == 1.0
     if methods[0] == "casadi+ipopt (loop)":  # the joint solve reaches Ipopt's cost or better
         assert joint["median_cost_gap"] < 0.05
+
+
+def test_penalty_study_quick():
+    import penalty_study
+
+    rows, stops = penalty_study.main(["--quick"])
+    assert len(rows) == len(penalty_study.CONSTANT)
+    # constant penalties never stop (tolerance 0); the previous schedule stops on its own
+    assert all(np.isfinite(r["cost"]) and r["violation"] > 0 for r in rows)
+    previous = stops[0]
+    assert previous["status"] == 0 and previous["violation"] <= 1e-4
