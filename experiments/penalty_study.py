@@ -13,7 +13,6 @@ import argparse
 import pathlib
 
 import jax
-import numpy as np
 
 import jaxadmm
 from jaxadmm import admm, ilqr, solver
@@ -52,7 +51,7 @@ def run(name: str, iterations: int, short: int):
         k = int(sol.outer_iterations)
         stops.append(dict(case=label, status=int(sol.status), outer=k, cost=float(sol.cost),
                           violation=float(sol.max_violation),
-                          dual=float(np.asarray(sol.history.dual_residual)[k - 1])))
+                          dual=float(sol.dual_residual)))
     return rows, stops
 
 
