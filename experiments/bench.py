@@ -24,37 +24,48 @@ import time
 
 import jax
 import numpy as np
+from bench_batch import loop_solves
 from benchtools import dump_rows
 
 import jaxadmm
-from jaxadmm import batch, joint, solver
-from jaxadmm import team as tm
-from jaxadmm.status import Status
-from bench_batch import loop_solves
+from jaxadmm.app import batch, build
+from jaxadmm.app import solve as solver
+from jaxadmm.core.status import Status
+from jaxadmm.team import joint
+from jaxadmm.team import model as tm
 
-RANGES = ["batch.radius=[0.7, 1.2]", "batch.height=[1.0, 1.6]", "batch.goal_distance=[5, 15]",
-          "batch.goal_heading=[0, 6.283185]"]
+RANGES = [
+    "batch.radius=[0.7, 1.2]",
+    "batch.height=[1.0, 1.6]",
+    "batch.goal_distance=[5, 15]",
+    "batch.goal_heading=[0, 6.283185]",
+]
 
 
 def joint_loop(configs):
     """The joint AL-iLQR, compiled once, on each problem. -> (rows, compile s)."""
     config = configs[0]
     settings = solver.joint_settings(config)
-    static = dict(max_outer_iterations=config.solver["max_outer_iterations"],
-                  inner_max_iterations=config.solver["joint_inner_max_iterations"])
-    team, data, guess = tm.from_config(config)
+    static = dict(
+        max_outer_iterations=config.solver["max_outer_iterations"],
+        inner_max_iterations=config.solver["joint_inner_max_iterations"],
+    )
+    team, data, guess = build.from_config(config)
     t0 = time.perf_counter()
     compiled = joint.solve.lower(team, data, guess.UL, guess.UA, settings, **static).compile()
     t_compile = time.perf_counter() - t0
     out = []
     for c in configs:
-        _, data, guess = tm.from_config(c)
+        _, data, guess = build.from_config(c)
         t0 = time.perf_counter()
-        sol, XL, UL, XA, UA = jax.block_until_ready(compiled(data, guess.UL, guess.UA,
-                                                             settings))
-        out.append(dict(time_s=time.perf_counter() - t0,
-                        converged=int(sol.status) == Status.CONVERGED,
-                        cost=float(tm.team_cost(team, data, XL, UL, XA, UA))))
+        sol, XL, UL, XA, UA = jax.block_until_ready(compiled(data, guess.UL, guess.UA, settings))
+        out.append(
+            dict(
+                time_s=time.perf_counter() - t0,
+                converged=int(sol.status) == Status.CONVERGED,
+                cost=float(tm.team_cost(team, data, XL, UL, XA, UA)),
+            )
+        )
     return out, t_compile
 
 
@@ -68,11 +79,18 @@ def ipopt_loop(configs):
     for c in configs:
         fm, ag = c.formation, c.agent
         res = ipopt_joint.solve_joint(
-            "C", radius=fm["radius"], height=fm["height"], azimuth_offset=fm["azimuth_offset"],
-            load_start=fm["load_start"], load_goal=fm["load_goal"], agent_mass=ag["mass"],
-            load_mass=c.load["mass"], cable_length=fm["cable_length"], init="straight_line")
-        out.append(dict(time_s=res["solve_time_s"], converged=res["success"],
-                        cost=res["cost"]))
+            "C",
+            radius=fm["radius"],
+            height=fm["height"],
+            azimuth_offset=fm["azimuth_offset"],
+            load_start=fm["load_start"],
+            load_goal=fm["load_goal"],
+            agent_mass=ag["mass"],
+            load_mass=c.load["mass"],
+            cable_length=fm["cable_length"],
+            init="straight_line",
+        )
+        out.append(dict(time_s=res["solve_time_s"], converged=res["success"], cost=res["cost"]))
     return out
 
 
@@ -81,21 +99,34 @@ def summarise(name, rows, reference=None, compile_s=0.0, extra=None):
     ok = np.array([r["converged"] for r in rows])
     gap = float("nan")  # median relative cost gap over the problems both solved (zip: the first)
     if reference is not None:
-        both = [(r["cost"], q["cost"]) for r, q in zip(rows, reference)
-                if r["converged"] and q["converged"]]
+        both = [
+            (r["cost"], q["cost"])
+            for r, q in zip(rows, reference)
+            if r["converged"] and q["converged"]
+        ]
         if both:
             gap = float(np.median([a / b - 1.0 for a, b in both]))
-    return dict(method=name, problems=len(rows), problems_per_s=len(rows) / t.sum(),
-                success=float(ok.mean()), median_cost_gap=gap, compile_s=compile_s,
-                **(extra or {}))
+    return dict(
+        method=name,
+        problems=len(rows),
+        problems_per_s=len(rows) / t.sum(),
+        success=float(ok.mean()),
+        median_cost_gap=gap,
+        compile_s=compile_s,
+        **(extra or {}),
+    )
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--loop", type=int, default=32, help="problems solved one at a time")
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 256, 1024])
-    ap.add_argument("--refill-size", type=int, default=256,
-                    help="the batch size also run with the refill scheduler")
+    ap.add_argument(
+        "--refill-size",
+        type=int,
+        default=256,
+        help="the batch size also run with the refill scheduler",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", help="write the rows to this file")
@@ -119,31 +150,46 @@ def main(argv=None):
     for m in args.sizes:
         # the default 64 lanes; one batch size also with the refill scheduler; the loop
         # scheduler with one host thread per CPU core
-        for scheduler in ("chunks", "refill", "loop") if m == args.refill_size \
-                else ("chunks", "loop"):
-            r = batch.solve_batch(config, m, seed=args.seed, progress=False,
-                                  scheduler=scheduler)
-            brow = [dict(time_s=r.solve_time_s / m, converged=s.converged, cost=s.cost)
-                    for s in r.solutions]
+        for scheduler in (
+            ("chunks", "refill", "loop") if m == args.refill_size else ("chunks", "loop")
+        ):
+            r = batch.solve_batch(config, m, seed=args.seed, progress=False, scheduler=scheduler)
+            brow = [
+                dict(time_s=r.solve_time_s / m, converged=s.converged, cost=s.cost)
+                for s in r.solutions
+            ]
             # the cost gap over the problems Ipopt also solved (the first `loop` of them)
             name = f"jaxadmm admm (batch {m}, {scheduler})"
             if scheduler == "loop":
                 threads = r.config.batch["threads"] or os.cpu_count()
                 name = f"jaxadmm admm (batch {m}, loop ×{threads})"
-            rows.append(summarise(name, brow, ipopt, r.compile_time_s,
-                                  extra=dict(lane_utilisation=r.lane_utilisation)))
+            rows.append(
+                summarise(
+                    name,
+                    brow,
+                    ipopt,
+                    r.compile_time_s,
+                    extra=dict(lane_utilisation=r.lane_utilisation),
+                )
+            )
     for r in rows:
         r["ratio_vs_first"] = r["problems_per_s"] / base_pps
-    print(f"{M} formations (seed {args.seed}); loops over the first {args.loop}; ratio: "
-          f"problems/s over the first row's")
-    print(f"{'method':<36} {'problems':>8} {'problems/s':>10} {'ratio':>6} {'success':>7} "
-          f"{'cost gap vs ipopt':>17} {'compile s':>9} {'lanes busy':>10}")
+    print(
+        f"{M} formations (seed {args.seed}); loops over the first {args.loop}; ratio: "
+        f"problems/s over the first row's"
+    )
+    print(
+        f"{'method':<36} {'problems':>8} {'problems/s':>10} {'ratio':>6} {'success':>7} "
+        f"{'cost gap vs ipopt':>17} {'compile s':>9} {'lanes busy':>10}"
+    )
     for r in rows:
         busy = r.get("lane_utilisation")
-        print(f"{r['method']:<36} {r['problems']:>8} {r['problems_per_s']:>10.2f} "
-              f"{r['ratio_vs_first']:>6.2f} {r['success']:>7.2f} "
-              f"{r['median_cost_gap']:>+17.2%} {r['compile_s']:>9.1f} "
-              f"{'' if busy is None else f'{busy:.0%}':>10}")
+        print(
+            f"{r['method']:<36} {r['problems']:>8} {r['problems_per_s']:>10.2f} "
+            f"{r['ratio_vs_first']:>6.2f} {r['success']:>7.2f} "
+            f"{r['median_cost_gap']:>+17.2%} {r['compile_s']:>9.1f} "
+            f"{'' if busy is None else f'{busy:.0%}':>10}"
+        )
     dump_rows(args.json, rows)
     return rows
 

@@ -1,6 +1,7 @@
 """Benchmark: the 3-quadrotor problem (R19 C) after compilation: ADMM and parallel ADMM (the
-config's report schedule and the tuned one), the joint AL-iLQR, and CasADi + Ipopt (MUMPS) on the same joint problem when casadi is installed
-(`pip install .[bench]`). Medians of repeats, measured in one run, with the ratios.
+config's report schedule and the tuned one), the joint AL-iLQR, and CasADi + Ipopt (MUMPS) on
+the same joint problem when casadi is installed (`pip install .[bench]`). Medians of repeats,
+measured in one run, with the ratios.
 
     python experiments/bench_admm.py [--repeats 11]
     python experiments/bench_admm.py --quick           # smoke run (no Ipopt)
@@ -18,8 +19,10 @@ from benchtools import median_time
 from reproduce_r19 import COMMON, SCHEDULES
 
 import jaxadmm
-from jaxadmm import admm, joint, solver
-from jaxadmm import team as tm
+from jaxadmm.app import build
+from jaxadmm.app import solve as solver
+from jaxadmm.team import admm, joint
+from jaxadmm.team import model as tm
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -29,14 +32,16 @@ TUNED = COMMON + SCHEDULES["tuned"]
 
 
 def jax_rows(config, repeats, methods=("admm", "admm-parallel", "joint"), label=""):
-    team, data, guess = tm.from_config(config)
+    team, data, guess = build.from_config(config)
     rows = []
     for method in methods:
         if method == "joint":
             st = solver.joint_settings(config)
             s = config.solver
-            static = dict(max_outer_iterations=s["max_outer_iterations"],
-                          inner_max_iterations=s["joint_inner_max_iterations"])
+            static = dict(
+                max_outer_iterations=s["max_outer_iterations"],
+                inner_max_iterations=s["joint_inner_max_iterations"],
+            )
             fn = joint.solve
         else:
             st = solver.admm_settings(config)
@@ -51,10 +56,17 @@ def jax_rows(config, repeats, methods=("admm", "admm-parallel", "joint"), label=
         else:
             sol = out
             XL, UL, XA, UA = out.XL, out.UL, out.XA, out.UA
-        rows.append(dict(method=method + label, time_s=t, compile_s=t_compile,
-                         cost=float(tm.team_cost(team, data, XL, UL, XA, UA)),
-                         violation=float(sol.max_violation), status=int(sol.status),
-                         outer=int(sol.outer_iterations)))
+        rows.append(
+            dict(
+                method=method + label,
+                time_s=t,
+                compile_s=t_compile,
+                cost=float(tm.team_cost(team, data, XL, UL, XA, UA)),
+                violation=float(sol.max_violation),
+                status=int(sol.status),
+                outer=int(sol.outer_iterations),
+            )
+        )
     return rows
 
 
@@ -69,10 +81,15 @@ def ipopt_row(repeats):
     for _ in range(repeats):
         res = ipopt_joint.solve_joint("C", init="straight_line")
         ts.append(res["solve_time_s"])
-    return dict(method="casadi+ipopt (joint)", time_s=statistics.median(ts),
-                compile_s=res.get("build_time_s", float("nan")), cost=res["cost"],
-                violation=res["max_violation"], status=0 if res["success"] else 1,
-                outer=res["iterations"])
+    return dict(
+        method="casadi+ipopt (joint)",
+        time_s=statistics.median(ts),
+        compile_s=res.get("build_time_s", float("nan")),
+        cost=res["cost"],
+        violation=res["max_violation"],
+        status=0 if res["success"] else 1,
+        outer=res["iterations"],
+    )
 
 
 def main(argv=None):
@@ -92,12 +109,16 @@ def main(argv=None):
         if r:
             rows.append(r)
     base = next((r for r in rows if r["method"].startswith("casadi")), rows[-1])
-    print(f"{'method':<22} {'median solve ms':>15} {'compile s':>9} {'ratio vs ' + base['method'][:6]:>16}"
-          f" {'cost':>10} {'max|c|':>8} {'iters':>5}")
+    print(
+        f"{'method':<22} {'median solve ms':>15} {'compile s':>9} {'ratio vs ' + base['method'][:6]:>16}"
+        f" {'cost':>10} {'max|c|':>8} {'iters':>5}"
+    )
     for r in rows:
-        print(f"{r['method']:<22} {r['time_s'] * 1e3:>15.2f} {r['compile_s']:>9.2f} "
-              f"{r['time_s'] / base['time_s']:>16.3f} {r['cost']:>10.5f} {r['violation']:>8.1e} "
-              f"{r['outer']:>5}")
+        print(
+            f"{r['method']:<22} {r['time_s'] * 1e3:>15.2f} {r['compile_s']:>9.2f} "
+            f"{r['time_s'] / base['time_s']:>16.3f} {r['cost']:>10.5f} {r['violation']:>8.1e} "
+            f"{r['outer']:>5}"
+        )
     return rows
 
 

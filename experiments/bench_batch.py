@@ -1,4 +1,4 @@
-"""Benchmark: problems per second of `jaxadmm.batch` (one compiled, vmapped ADMM solve over a
+"""Benchmark: problems per second of `jaxadmm.app.batch` (one compiled, vmapped ADMM solve over a
 problem axis) on perturbed 3-quadrotor formations (the built-in R19 C config) at batch sizes
 1, 16, 64 and 256, against the single-problem solve (`jaxadmm.solve`) run serially in a Python
 loop on the same problems with the same settings (`batch.TUNED` + `batch.BATCH_CAPS`), with the
@@ -17,19 +17,25 @@ import argparse
 import time
 
 import jax
-from benchtools import dump_rows
 import numpy as np
+from benchtools import dump_rows
 
 import jaxadmm
-from jaxadmm import admm, batch, solver
-from jaxadmm import team as tm
-from jaxadmm.status import Status
+from jaxadmm.app import batch, build
+from jaxadmm.app import solve as solver
+from jaxadmm.core.status import Status
+from jaxadmm.team import admm
 
 # perturbed formations around R19 C (radius 0.943 m, height 1.333 m, 10 m in x, masses 1, 0.5)
-RANGES = ["batch.radius=[0.85, 1.05]", "batch.height=[1.2, 1.5]",
-          "batch.azimuth_offset=[0.0, 2.0943951]", "batch.goal_distance=[8.0, 12.0]",
-          "batch.goal_heading=[-0.3, 0.3]", "batch.load_mass=[0.8, 1.2]",
-          "batch.agent_mass=[0.45, 0.55]"]
+RANGES = [
+    "batch.radius=[0.85, 1.05]",
+    "batch.height=[1.2, 1.5]",
+    "batch.azimuth_offset=[0.0, 2.0943951]",
+    "batch.goal_distance=[8.0, 12.0]",
+    "batch.goal_heading=[-0.3, 0.3]",
+    "batch.load_mass=[0.8, 1.2]",
+    "batch.agent_mass=[0.45, 0.55]",
+]
 QUICK = ["problem.knots=5", "solver.max_outer_iterations=20"]
 
 
@@ -40,20 +46,27 @@ def loop_solves(configs, method="admm"):
     config = configs[0]
     settings = solver.admm_settings(config)
     static = solver.admm_static(config, method)
-    team, data, guess = tm.from_config(config)
+    team, data, guess = build.from_config(config)
     t0 = time.perf_counter()
     compiled = admm.solve.lower(team, data, guess.UL, guess.UA, settings, **static).compile()
     t_compile = time.perf_counter() - t0
     out = []
     for c in configs:
-        team_i, data, guess = tm.from_config(c)
+        team_i, data, guess = build.from_config(c)
         assert team_i == team
         t0 = time.perf_counter()
         sol = jax.block_until_ready(compiled(data, guess.UL, guess.UA, settings))
         dt = time.perf_counter() - t0
-        out.append(dict(time_s=dt, converged=int(sol.status) == Status.CONVERGED,
-                        status=int(sol.status), XA=np.asarray(sol.XA), cost=float(sol.cost),
-                        outer=int(sol.outer_iterations)))
+        out.append(
+            dict(
+                time_s=dt,
+                converged=int(sol.status) == Status.CONVERGED,
+                status=int(sol.status),
+                XA=np.asarray(sol.XA),
+                cost=float(sol.cost),
+                outer=int(sol.outer_iterations),
+            )
+        )
     return out, t_compile
 
 
@@ -68,8 +81,7 @@ def main(argv=None):
     ap.add_argument("--json", help="write the rows to this file")
     args = ap.parse_args(argv)
     sizes = args.sizes or ([4] if args.quick else [1, 16, 64, 256])
-    overrides = batch.TUNED + batch.BATCH_CAPS + RANGES + (QUICK if args.quick else []) \
-        + args.set
+    overrides = batch.TUNED + batch.BATCH_CAPS + RANGES + (QUICK if args.quick else []) + args.set
     config = jaxadmm.load_config(args.config, overrides)
     M = max(sizes)
     samples = batch.sample_formations(config, M, args.seed)
@@ -84,38 +96,57 @@ def main(argv=None):
 
     rows = []
     for m in sizes:
-        r = batch.solve_batch(config, m, seed=args.seed, chunk_size=m, devices=args.devices,
-                              progress=False)
+        r = batch.solve_batch(
+            config, m, seed=args.seed, chunk_size=m, devices=args.devices, progress=False
+        )
         loop_pps = m / loop_times[:m].sum()
         same = [a.status_code == b["status"] for a, b in zip(r.solutions, loop[:m])]
         # agreement with the single solves, over the problems both converged on
-        diffs = [float(np.max(np.abs(a.agent_states - b["XA"])))
-                 for a, b in zip(r.solutions, loop[:m]) if a.converged and b["converged"]]
+        diffs = [
+            float(np.max(np.abs(a.agent_states - b["XA"])))
+            for a, b in zip(r.solutions, loop[:m])
+            if a.converged and b["converged"]
+        ]
         diff = max(diffs) if diffs else float("nan")
-        rows.append(dict(
-            size=m, devices=r.devices, compile_s=r.compile_time_s, solve_s=r.solve_time_s,
-            problems_per_s=r.problems_per_second, success=r.success_rate,
-            mean_outer=float(np.mean([s.outer_iterations for s in r.solutions])),
-            max_outer=int(max(s.outer_iterations for s in r.solutions)),
-            loop_problems_per_s=loop_pps, loop_success=float(loop_ok[:m].mean()),
-            ratio=r.problems_per_second / loop_pps, same_status=float(np.mean(same)),
-            max_state_diff=diff))
+        rows.append(
+            dict(
+                size=m,
+                devices=r.devices,
+                compile_s=r.compile_time_s,
+                solve_s=r.solve_time_s,
+                problems_per_s=r.problems_per_second,
+                success=r.success_rate,
+                mean_outer=float(np.mean([s.outer_iterations for s in r.solutions])),
+                max_outer=int(max(s.outer_iterations for s in r.solutions)),
+                loop_problems_per_s=loop_pps,
+                loop_success=float(loop_ok[:m].mean()),
+                ratio=r.problems_per_second / loop_pps,
+                same_status=float(np.mean(same)),
+                max_state_diff=diff,
+            )
+        )
 
-    print(f"{config.name}: {config.problem['num_agents']} {config.problem['agent']}s, "
-          f"N = {config.problem['knots']}, inner caps {config.solver['inner_max_iterations']} "
-          f"(first {config.solver['inner_first_max_iterations']}), max outer "
-          f"{config.solver['max_outer_iterations']}; serial loop: compile {loop_compile:.1f} s, "
-          f"{M} solves in {loop_wall:.1f} s wall")
-    head = (f"{'batch':>5} {'dev':>3} {'compile s':>9} {'solve s':>8} {'problems/s':>10} "
-            f"{'success':>7} {'outer mean/max':>14} {'loop p/s':>9} {'loop succ':>9} "
-            f"{'ratio':>6} {'same status':>11} {'max |dX| conv':>13}")
+    print(
+        f"{config.name}: {config.problem['num_agents']} {config.problem['agent']}s, "
+        f"N = {config.problem['knots']}, inner caps {config.solver['inner_max_iterations']} "
+        f"(first {config.solver['inner_first_max_iterations']}), max outer "
+        f"{config.solver['max_outer_iterations']}; serial loop: compile {loop_compile:.1f} s, "
+        f"{M} solves in {loop_wall:.1f} s wall"
+    )
+    head = (
+        f"{'batch':>5} {'dev':>3} {'compile s':>9} {'solve s':>8} {'problems/s':>10} "
+        f"{'success':>7} {'outer mean/max':>14} {'loop p/s':>9} {'loop succ':>9} "
+        f"{'ratio':>6} {'same status':>11} {'max |dX| conv':>13}"
+    )
     print(head)
     for r in rows:
-        print(f"{r['size']:>5} {r['devices']:>3} {r['compile_s']:>9.1f} {r['solve_s']:>8.3f} "
-              f"{r['problems_per_s']:>10.2f} {r['success']:>7.2f} "
-              f"{r['mean_outer']:>9.1f}/{r['max_outer']:<4} {r['loop_problems_per_s']:>9.2f} "
-              f"{r['loop_success']:>9.2f} {r['ratio']:>6.2f} {r['same_status']:>11.2f} "
-              f"{r['max_state_diff']:>13.1e}")
+        print(
+            f"{r['size']:>5} {r['devices']:>3} {r['compile_s']:>9.1f} {r['solve_s']:>8.3f} "
+            f"{r['problems_per_s']:>10.2f} {r['success']:>7.2f} "
+            f"{r['mean_outer']:>9.1f}/{r['max_outer']:<4} {r['loop_problems_per_s']:>9.2f} "
+            f"{r['loop_success']:>9.2f} {r['ratio']:>6.2f} {r['same_status']:>11.2f} "
+            f"{r['max_state_diff']:>13.1e}"
+        )
     dump_rows(args.json, rows)
     return rows
 

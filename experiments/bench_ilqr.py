@@ -14,28 +14,31 @@ import argparse
 import time
 
 import jax
-from benchtools import dump_rows, median_time
 import jax.numpy as jnp
 import numpy as np
+from benchtools import dump_rows, median_time
 
 import jaxadmm  # noqa: F401  (float64 on)
-from jaxadmm import costs, ilqr
-from jaxadmm.body_problem import BodyProblem, body_data
+from jaxadmm.core import costs, ilqr
 from jaxadmm.models import Quadrotor, quadrotor_params
+from jaxadmm.models.body_problem import BodyProblem, body_data
 
 
 def flight(N, b, dtype, seed=0):
     rng = np.random.default_rng(seed)
     prob = BodyProblem(Quadrotor(), "rk3")
+
     def one(i):
         mass = 0.5 * (1 + 0.1 * rng.uniform(-1, 1)) if i else 0.5
         x0 = jnp.zeros(13, dtype).at[3].set(1.0).at[2].set(1.0)
         xg = x0.at[0].set(10.0 + (rng.uniform(-2, 2) if i else 0.0))
-        cost = costs.quadratic_cost(1e-2, 1e-4, 1e3, jnp.tile(xg, (N, 1)),
-                                    jnp.zeros((N - 1, 7), dtype), dtype=dtype)
+        cost = costs.quadratic_cost(
+            1e-2, 1e-4, 1e3, jnp.tile(xg, (N, 1)), jnp.zeros((N - 1, 7), dtype), dtype=dtype
+        )
         data = body_data(prob, quadrotor_params(mass, dtype=dtype), cost, 5.0 / (N - 1), N)
         U0 = jnp.tile(jnp.array([mass * 9.81 / 4] * 4 + [0.0] * 3, dtype), (N - 1, 1))
         return data, x0, U0
+
     items = [one(i) for i in range(b)]
     stack = jax.tree.map(lambda *a: jnp.stack(a), *items)
     return prob, items, stack
@@ -50,9 +53,15 @@ def run_case(N, b, dtype, iterations, repeats, baseline):
     t_compile = time.perf_counter() - t0
     t, sol = median_time(lambda: compiled(data, x0, U0), repeats)
     passes = int(np.sum(sol.iterations))
-    row = dict(N=N, b=b, dtype=jnp.dtype(dtype).name, compile_s=t_compile,
-               solve_ms=t * 1e3, per_iteration_ms=t / int(np.max(sol.iterations)) * 1e3,
-               per_problem_iteration_ms=t / passes * 1e3)
+    row = dict(
+        N=N,
+        b=b,
+        dtype=jnp.dtype(dtype).name,
+        compile_s=t_compile,
+        solve_ms=t * 1e3,
+        per_iteration_ms=t / int(np.max(sol.iterations)) * 1e3,
+        per_problem_iteration_ms=t / passes * 1e3,
+    )
     if baseline:
         single = jax.jit(lambda d, x, U: ilqr.solve(prob, d, x, U, settings, iterations))
         jax.block_until_ready(single(*items[0]))
@@ -71,19 +80,28 @@ def main(argv=None):
         cases = [(15, 1, jnp.float64), (15, 3, jnp.float64)]
         iterations, repeats = 3, 2
     else:
-        cases = [(N, b, dt) for dt in (jnp.float64, jnp.float32) for N in (15, 51)
-                 for b in (1, 3, 16, 256)]
+        cases = [
+            (N, b, dt)
+            for dt in (jnp.float64, jnp.float32)
+            for N in (15, 51)
+            for b in (1, 3, 16, 256)
+        ]
         iterations, repeats = 20, 7
-    print(f"{'N':>3} {'b':>4} {'dtype':>7} {'compile s':>9} {'ms/iter':>8} {'ms/prob-iter':>12} "
-          f"{'loop ms/prob-iter':>17} {'speedup':>7}")
+    print(
+        f"{'N':>3} {'b':>4} {'dtype':>7} {'compile s':>9} {'ms/iter':>8} {'ms/prob-iter':>12} "
+        f"{'loop ms/prob-iter':>17} {'speedup':>7}"
+    )
     rows = []
     for N, b, dt in cases:
         r = run_case(N, b, dt, iterations, repeats, baseline=b > 1 and b <= 16)
         rows.append(r)
-        print(f"{r['N']:>3} {r['b']:>4} {r['dtype']:>7} {r['compile_s']:>9.2f} "
-              f"{r['per_iteration_ms']:>8.3f} {r['per_problem_iteration_ms']:>12.4f} "
-              f"{r.get('loop_per_problem_iteration_ms', float('nan')):>17.4f} "
-              f"{r.get('speedup_vs_loop', float('nan')):>7.2f}", flush=True)
+        print(
+            f"{r['N']:>3} {r['b']:>4} {r['dtype']:>7} {r['compile_s']:>9.2f} "
+            f"{r['per_iteration_ms']:>8.3f} {r['per_problem_iteration_ms']:>12.4f} "
+            f"{r.get('loop_per_problem_iteration_ms', float('nan')):>17.4f} "
+            f"{r.get('speedup_vs_loop', float('nan')):>7.2f}",
+            flush=True,
+        )
     dump_rows(args.json, rows)
     return rows
 

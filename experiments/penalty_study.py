@@ -13,57 +13,101 @@ import argparse
 import pathlib
 
 import jax
+from reproduce_r19 import COMMON, SCHEDULES
 
 import jaxadmm
-from jaxadmm import admm, ilqr, solver
-from jaxadmm import team as tm
-from reproduce_r19 import COMMON, SCHEDULES
+from jaxadmm.app import build
+from jaxadmm.app import solve as solver
+from jaxadmm.core import ilqr
+from jaxadmm.team import admm
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # (label, penalty of the Newton rows, penalty of the other rows), held for the whole run
-CONSTANT = [("mu 1", 1.0, 1.0), ("mu 0.1", 0.1, 0.1), ("mu 0.01", 0.01, 0.01),
-            ("newton 1e-3, length 1e-2", 1e-3, 1e-2), ("newton 0.1, length 1e-2", 0.1, 1e-2)]
+CONSTANT = [
+    ("mu 1", 1.0, 1.0),
+    ("mu 0.1", 0.1, 0.1),
+    ("mu 0.01", 0.01, 0.01),
+    ("newton 1e-3, length 1e-2", 1e-3, 1e-2),
+    ("newton 0.1, length 1e-2", 0.1, 1e-2),
+]
 # the previous tuned schedule: mu0 1e-4, x3 per outer iteration, mu_max 100
 PREVIOUS = dict(penalty_initial=1e-4, penalty_scaling=3.0, penalty_max=100.0)
 
 
 def run(name: str, iterations: int, short: int):
     config = jaxadmm.load_config(ROOT / "configs" / f"{name}.toml", COMMON + SCHEDULES["tuned"])
-    team, data, guess = tm.from_config(config)
+    team, data, guess = build.from_config(config)
     base = solver.admm_settings(config)
     static = solver.admm_static(config, "admm")
     static["max_outer_iterations"] = iterations
     fn = jax.jit(lambda st: admm.solve(team, data, guess.UL, guess.UA, st, **static))
     rows = []
     for label, newton, other in CONSTANT:
-        st = base._replace(penalty_initial=other, newton_penalty_ratio=newton / other,
-                           penalty_scaling=1.0, penalty_hold=0, constraint_tolerance=0.0)
+        st = base._replace(
+            penalty_initial=other,
+            newton_penalty_ratio=newton / other,
+            penalty_scaling=1.0,
+            penalty_hold=0,
+            constraint_tolerance=0.0,
+        )
         h = fn(st).history
-        rows.append(dict(case=label, cost_short=float(h.cost[short - 1]),
-                         violation_short=float(h.max_violation[short - 1]),
-                         cost=float(h.cost[-1]), violation=float(h.max_violation[-1])))
+        rows.append(
+            dict(
+                case=label,
+                cost_short=float(h.cost[short - 1]),
+                violation_short=float(h.max_violation[short - 1]),
+                cost=float(h.cost[-1]),
+                violation=float(h.max_violation[-1]),
+            )
+        )
     stops = []
-    for label, inner_tol, dual_tol in [("previous schedule", 1e-6, 1e-3),
-                                       ("previous schedule, tight inner solves", 1e-12, 1e-9)]:
-        st = base._replace(**PREVIOUS, penalty_hold=0, newton_penalty_ratio=1.0,
-                           dual_tolerance=dual_tol, inner=ilqr.Settings(cost_tolerance=inner_tol))
+    for label, inner_tol, dual_tol in [
+        ("previous schedule", 1e-6, 1e-3),
+        ("previous schedule, tight inner solves", 1e-12, 1e-9),
+    ]:
+        st = base._replace(
+            **PREVIOUS,
+            penalty_hold=0,
+            newton_penalty_ratio=1.0,
+            dual_tolerance=dual_tol,
+            inner=ilqr.Settings(cost_tolerance=inner_tol),
+        )
         sol = fn(st)
         k = int(sol.outer_iterations)
-        stops.append(dict(case=label, status=int(sol.status), outer=k, cost=float(sol.cost),
-                          violation=float(sol.max_violation),
-                          dual=float(sol.dual_residual)))
+        stops.append(
+            dict(
+                case=label,
+                status=int(sol.status),
+                outer=k,
+                cost=float(sol.cost),
+                violation=float(sol.max_violation),
+                dual=float(sol.dual_residual),
+            )
+        )
     return rows, stops
 
 
 def tables(rows, stops, iterations: int, short: int) -> str:
-    out = [f"| constant penalties | cost after {short} | max\\|c\\| | cost after {iterations} "
-           "| max\\|c\\| |", "|---|---|---|---|---|"]
-    out += [f"| {r['case']} | {r['cost_short']:.4f} | {r['violation_short']:.1e} | "
-            f"{r['cost']:.4f} | {r['violation']:.1e} |" for r in rows]
-    out += ["", "| schedule | status | outer it. | cost | max\\|c\\| | last dual residual |",
-            "|---|---|---|---|---|---|"]
-    out += [f"| {r['case']} | {r['status']} | {r['outer']} | {r['cost']:.4f} | "
-            f"{r['violation']:.1e} | {r['dual']:.1e} |" for r in stops]
+    out = [
+        f"| constant penalties | cost after {short} | max\\|c\\| | cost after {iterations} "
+        "| max\\|c\\| |",
+        "|---|---|---|---|---|",
+    ]
+    out += [
+        f"| {r['case']} | {r['cost_short']:.4f} | {r['violation_short']:.1e} | "
+        f"{r['cost']:.4f} | {r['violation']:.1e} |"
+        for r in rows
+    ]
+    out += [
+        "",
+        "| schedule | status | outer it. | cost | max\\|c\\| | last dual residual |",
+        "|---|---|---|---|---|---|",
+    ]
+    out += [
+        f"| {r['case']} | {r['status']} | {r['outer']} | {r['cost']:.4f} | "
+        f"{r['violation']:.1e} | {r['dual']:.1e} |"
+        for r in stops
+    ]
     return "\n".join(out)
 
 
@@ -73,8 +117,9 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=3000)
     ap.add_argument("--short", type=int, default=100)
     args = ap.parse_args(argv)
-    name, iterations, short = ("r19_3di_3d", 20, 5) if args.quick else \
-        ("r19_3quad", args.iterations, args.short)
+    name, iterations, short = (
+        ("r19_3di_3d", 20, 5) if args.quick else ("r19_3quad", args.iterations, args.short)
+    )
     rows, stops = run(name, iterations, short)
     print(tables(rows, stops, iterations, short))
     return rows, stops

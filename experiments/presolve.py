@@ -17,21 +17,24 @@ import time
 
 import jax
 import numpy as np
+from reproduce_r19 import COMMON, SCHEDULES
 
 import jaxadmm
-from jaxadmm import admm, solver
-from jaxadmm import team as tm
-from reproduce_r19 import COMMON, SCHEDULES
+from jaxadmm.app import build
+from jaxadmm.app import solve as solver
+from jaxadmm.team import admm
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 BASE = [s for s in SCHEDULES["tuned"] if "presolve" not in s]
-MODES = {"none": ["solver.presolve=false"],
-         "load": ["solver.presolve=true", "solver.presolve_cost=load"],
-         "team": ["solver.presolve=true", "solver.presolve_cost=team"]}
+MODES = {
+    "none": ["solver.presolve=false"],
+    "load": ["solver.presolve=true", "solver.presolve_cost=load"],
+    "team": ["solver.presolve=true", "solver.presolve_cost=team"],
+}
 
 
 def compiled_solver(config, batched: bool):
-    team, data, guess = tm.from_config(config)
+    team, data, guess = build.from_config(config)
     settings = solver.admm_settings(config)
     static = solver.admm_static(config, "admm")
 
@@ -63,42 +66,65 @@ def run(names, sigmas, starts: int, repeats: int, robust_modes=tuple(MODES)):
             config = jaxadmm.load_config(path, COMMON + BASE + extra)
             fn, guess = compiled_solver(config, batched=False)
             sol, compile_s, solve_s = timed(fn, (guess.UL, guess.UA), repeats)
-            rows.append(dict(problem=name, presolve=mode, status=int(sol.status),
-                             outer=int(sol.outer_iterations), cost=float(sol.cost),
-                             gap=float(sol.cost) / joint.cost - 1.0, compile_s=compile_s,
-                             solve_ms=solve_s * 1e3))
+            rows.append(
+                dict(
+                    problem=name,
+                    presolve=mode,
+                    status=int(sol.status),
+                    outer=int(sol.outer_iterations),
+                    cost=float(sol.cost),
+                    gap=float(sol.cost) / joint.cost - 1.0,
+                    compile_s=compile_s,
+                    solve_ms=solve_s * 1e3,
+                )
+            )
             if mode not in robust_modes:
                 continue
             fn, _ = compiled_solver(config, batched=True)
             for sigma in sigmas:
                 rng = np.random.default_rng(1)
                 UL = np.asarray(guess.UL)[None] + sigma * rng.standard_normal(
-                    (starts,) + guess.UL.shape)
+                    (starts,) + guess.UL.shape
+                )
                 UA = np.asarray(guess.UA)[None] + sigma * rng.standard_normal(
-                    (starts,) + guess.UA.shape)
+                    (starts,) + guess.UA.shape
+                )
                 UL[0], UA[0] = guess.UL, guess.UA
                 out = jax.block_until_ready(fn(UL, UA))
                 ok = np.asarray(out.status) == 0
                 cost = np.asarray(out.cost)[ok]
-                robust.append(dict(problem=name, presolve=mode, sigma=sigma,
-                                   converged=int(ok.sum()), starts=starts,
-                                   cost_min=float(cost.min()) if ok.any() else np.nan,
-                                   cost_max=float(cost.max()) if ok.any() else np.nan))
+                robust.append(
+                    dict(
+                        problem=name,
+                        presolve=mode,
+                        sigma=sigma,
+                        converged=int(ok.sum()),
+                        starts=starts,
+                        cost_min=float(cost.min()) if ok.any() else np.nan,
+                        cost_max=float(cost.max()) if ok.any() else np.nan,
+                    )
+                )
     return rows, robust
 
 
 def tables(rows, robust) -> str:
-    out = ["| problem | presolve | status | outer it. | cost | vs joint | solve [ms] "
-           "| compile + first call [s] |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = [
+        "| problem | presolve | status | outer it. | cost | vs joint | solve [ms] "
+        "| compile + first call [s] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        out.append(f"| {r['problem']} | {r['presolve']} | {r['status']} | {r['outer']} | "
-                   f"{r['cost']:.6f} | {100 * r['gap']:+.3f} % | {r['solve_ms']:.1f} | "
-                   f"{r['compile_s']:.1f} |")
+        out.append(
+            f"| {r['problem']} | {r['presolve']} | {r['status']} | {r['outer']} | "
+            f"{r['cost']:.6f} | {100 * r['gap']:+.3f} % | {r['solve_ms']:.1f} | "
+            f"{r['compile_s']:.1f} |"
+        )
     out += ["", "| problem | presolve | σ [N] | converged | cost range |", "|---|---|---|---|---|"]
     for r in robust:
-        out.append(f"| {r['problem']} | {r['presolve']} | {r['sigma']} | "
-                   f"{r['converged']}/{r['starts']} | {r['cost_min']:.5f}-{r['cost_max']:.5f} |")
+        out.append(
+            f"| {r['problem']} | {r['presolve']} | {r['sigma']} | "
+            f"{r['converged']}/{r['starts']} | {r['cost_min']:.5f}-{r['cost_max']:.5f} |"
+        )
     return "\n".join(out)
 
 

@@ -17,12 +17,15 @@ import pathlib
 import statistics
 
 import jaxadmm
-from jaxadmm import plots, verify  # noqa: F401  (plots: the matplotlib backend)
+from jaxadmm.app import (
+    verify,  # noqa: F401  (plots: the matplotlib backend)
+)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "ral20_p2p.toml"
 PAPER = {  # RAL20, point-to-point: joint ("batch") and distributed parallel times [s]
-    3: (1.52, 0.50), 15: (41.2, 0.58),
+    3: (1.52, 0.50),
+    15: (41.2, 0.58),
 }
 QUICK = ["problem.knots=26", "solver.constraint_tolerance=1e-3"]
 
@@ -34,31 +37,48 @@ def run(teams, methods, repeats, overrides=()):
         for method in methods:
             sol = jaxadmm.solve(config, method)
             # each solve times its own run after compilation (block_until_ready)
-            times = [sol.solve_time_s] + [jaxadmm.solve(config, method).solve_time_s
-                                          for _ in range(repeats - 1)]
+            times = [sol.solve_time_s] + [
+                jaxadmm.solve(config, method).solve_time_s for _ in range(repeats - 1)
+            ]
             check = verify.check_limits(sol)
-            rows.append(dict(L=L, method=method, status=sol.status,
-                             success=bool(sol.converged and check["ok"]),
-                             outer=sol.outer_iterations, cost=sol.cost,
-                             violation=sol.max_violation, solve_s=statistics.median(times),
-                             compile_s=sol.compile_time_s,
-                             worst_constraint=check["worst"]))
-            print(f"L={L:2d} {method:6s} {sol.status:14s} outer {sol.outer_iterations:3d} "
-                  f"cost {sol.cost:.4f} viol {sol.max_violation:.1e} "
-                  f"solve {sol.solve_time_s:.3f}s compile {sol.compile_time_s:.1f}s", flush=True)
+            rows.append(
+                dict(
+                    L=L,
+                    method=method,
+                    status=sol.status,
+                    success=bool(sol.converged and check["ok"]),
+                    outer=sol.outer_iterations,
+                    cost=sol.cost,
+                    violation=sol.max_violation,
+                    solve_s=statistics.median(times),
+                    compile_s=sol.compile_time_s,
+                    worst_constraint=check["worst"],
+                )
+            )
+            print(
+                f"L={L:2d} {method:6s} {sol.status:14s} outer {sol.outer_iterations:3d} "
+                f"cost {sol.cost:.4f} viol {sol.max_violation:.1e} "
+                f"solve {sol.solve_time_s:.3f}s compile {sol.compile_time_s:.1f}s",
+                flush=True,
+            )
     return rows
 
 
 def table(rows) -> str:
-    lines = ["| L | method | status | outer it. | cost | max viol. | worst limit | solve [s] | "
-             "compile [s] | paper [s] |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| L | method | status | outer it. | cost | max viol. | worst limit | solve [s] | "
+        "compile [s] | paper [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         paper = PAPER.get(r["L"])
         ref = "" if paper is None else f"{paper[0] if r['method'] == 'joint' else paper[1]:g}"
-        lines.append(f"| {r['L']} | {r['method']} | {r['status']} | {r['outer']} | "
-                     f"{r['cost']:.4f} | {r['violation']:.1e} | {r['worst_constraint']:.1e} | "
-                     f"{r['solve_s']:.3f} | "
-                     f"{r['compile_s']:.1f} | {ref} |")
+        lines.append(
+            f"| {r['L']} | {r['method']} | {r['status']} | {r['outer']} | "
+            f"{r['cost']:.4f} | {r['violation']:.1e} | {r['worst_constraint']:.1e} | "
+            f"{r['solve_s']:.3f} | "
+            f"{r['compile_s']:.1f} | {ref} |"
+        )
     return "\n".join(lines)
 
 
@@ -71,8 +91,13 @@ def figure(rows, path: pathlib.Path):
         if not rs:
             continue
         ok = [r for r in rs if r["success"]]
-        ax.semilogy([r["L"] for r in rs], [r["solve_s"] for r in rs], marker=marker,
-                    label=method, mfc="none")
+        ax.semilogy(
+            [r["L"] for r in rs],
+            [r["solve_s"] for r in rs],
+            marker=marker,
+            label=method,
+            mfc="none",
+        )
         ax.semilogy([r["L"] for r in ok], [r["solve_s"] for r in ok], marker, color="k", ms=3)
     ax.set_xlabel("quadrotors L")
     ax.set_ylabel("solve time [s] (log)")

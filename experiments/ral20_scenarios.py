@@ -13,12 +13,14 @@ import pathlib
 import statistics
 
 import jaxadmm
-from jaxadmm import plots, verify
+from jaxadmm.app import plots, verify
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCENARIOS = {
-    "doorway": ("ral20_doorway", {"joint": "3.6 s, cost ≈ 4.6-5.5",
-                                  "admm-parallel": "0.8 s, cost 3.6"}),
+    "doorway": (
+        "ral20_doorway",
+        {"joint": "3.6 s, cost ≈ 4.6-5.5", "admm-parallel": "0.8 s, cost 3.6"},
+    ),
     "slot": ("ral20_slot", {"joint": "4.0 s", "admm-parallel": "2.0 s"}),
 }
 METHODS = ("admm", "admm-parallel", "joint")
@@ -33,29 +35,46 @@ def run(scenarios, methods, repeats, out: pathlib.Path, overrides=()):
         sols = []
         for method in methods:
             sol = jaxadmm.solve(config, method)
-            times = [sol.solve_time_s] + [jaxadmm.solve(config, method).solve_time_s
-                                          for _ in range(repeats - 1)]
+            times = [sol.solve_time_s] + [
+                jaxadmm.solve(config, method).solve_time_s for _ in range(repeats - 1)
+            ]
             check = verify.check_limits(sol)
             jaxadmm.save(sol, out / key / method, force=True)
             sols.append(sol)
-            rows.append(dict(scenario=key, method=method, status=sol.status,
-                             outer=sol.outer_iterations, cost=sol.cost,
-                             violation=sol.max_violation, worst_limit=check["worst"],
-                             solve_s=statistics.median(times), compile_s=sol.compile_time_s,
-                             paper=paper.get(method, "")))
-        plots.violation_figure(sols, out / key / "violation_all.png",
-                               title=f"RAL20 {key}: max violation per outer iteration")
+            rows.append(
+                dict(
+                    scenario=key,
+                    method=method,
+                    status=sol.status,
+                    outer=sol.outer_iterations,
+                    cost=sol.cost,
+                    violation=sol.max_violation,
+                    worst_limit=check["worst"],
+                    solve_s=statistics.median(times),
+                    compile_s=sol.compile_time_s,
+                    paper=paper.get(method, ""),
+                )
+            )
+        plots.violation_figure(
+            sols,
+            out / key / "violation_all.png",
+            title=f"RAL20 {key}: max violation per outer iteration",
+        )
     return rows
 
 
 def table(rows) -> str:
-    lines = ["| scenario | method | status | outer it. | cost | max viol. | worst limit | "
-             "solve [s] | compile [s] | paper (16-core desktop) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| scenario | method | status | outer it. | cost | max viol. | worst limit | "
+        "solve [s] | compile [s] | paper (16-core desktop) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['scenario']} | {r['method']} | {r['status']} | {r['outer']} | "
-                     f"{r['cost']:.4f} | {r['violation']:.1e} | {r['worst_limit']:.1e} | "
-                     f"{r['solve_s']:.3f} | {r['compile_s']:.1f} | {r['paper']} |")
+        lines.append(
+            f"| {r['scenario']} | {r['method']} | {r['status']} | {r['outer']} | "
+            f"{r['cost']:.4f} | {r['violation']:.1e} | {r['worst_limit']:.1e} | "
+            f"{r['solve_s']:.3f} | {r['compile_s']:.1f} | {r['paper']} |"
+        )
     return "\n".join(lines)
 
 

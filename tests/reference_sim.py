@@ -18,7 +18,7 @@ Conventions
 
 from __future__ import annotations
 
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
@@ -81,8 +81,9 @@ def gravity_vector(dim: int, g: float = G) -> np.ndarray:
 QUAT_MODES = ("raw", "rotation", "normalised")
 
 
-def quad_dynamics(x, rotor, f_ext, mass, inertia, arm, km, gravity=(0.0, 0.0, -G),
-                  quat_mode="rotation"):
+def quad_dynamics(
+    x, rotor, f_ext, mass, inertia, arm, km, gravity=(0.0, 0.0, -G), quat_mode="rotation"
+):
     """Continuous quadrotor dynamics xdot (13,).
 
     quat_mode only matters where |q| != 1 (the intermediate stages of an RK step):
@@ -104,9 +105,7 @@ def quad_dynamics(x, rotor, f_ext, mass, inertia, arm, km, gravity=(0.0, 0.0, -G
         q = q / np.linalg.norm(q)
     rot = quat_to_rot(q, normalise=(quat_mode != "raw"))
     F = np.array([0.0, 0.0, u.sum()])
-    tau = np.array(
-        [arm * (u[1] - u[3]), arm * (u[2] - u[0]), km * (u[0] - u[1] + u[2] - u[3])]
-    )
+    tau = np.array([arm * (u[1] - u[3]), arm * (u[2] - u[0]), km * (u[0] - u[1] + u[2] - u[3])])
     rdot = v
     qdot = 0.5 * quat_mult(q, np.concatenate([[0.0], w]))
     vdot = g + (rot @ F + f_ext) / mass
@@ -279,8 +278,7 @@ def resimulate(result: Mapping, model: Mapping, direction: str = "exported") -> 
 
     def agent_f(i, x, u_act, f_cable):
         if is_quad:
-            return quad_dynamics(x, u_act, f_cable, m_agent[i], inertia, arm, km, g_vec,
-                                 quat_mode)
+            return quad_dynamics(x, u_act, f_cable, m_agent[i], inertia, arm, km, g_vec, quat_mode)
         return double_integrator_dynamics(x, u_act, f_cable, m_agent[i], g_vec)
 
     xl = [XL[0].copy()]
@@ -314,9 +312,7 @@ def resimulate(result: Mapping, model: Mapping, direction: str = "exported") -> 
                 f_c = u[nrot : nrot + dim]
             else:
                 f_c = u[nrot] * _unit(rl_k - ra_k[i])
-            xa[i].append(
-                step(lambda x: agent_f(i, x, u_act, f_c), xa[i][k], dt, method, is_quad)
-            )
+            xa[i].append(step(lambda x: agent_f(i, x, u_act, f_c), xa[i][k], dt, method, is_quad))
 
     load_sim = np.stack(xl)
     agent_sim = np.stack([np.stack(xs) for xs in xa])

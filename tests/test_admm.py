@@ -5,21 +5,30 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_sim
+from conftest import CONFIGS
 
 import jaxadmm
-from jaxadmm import admm, io, solver
-from jaxadmm import team as tm
-from conftest import CONFIGS
-import reference_sim
-
+from jaxadmm.app import build
+from jaxadmm.app import results as io
+from jaxadmm.app import solve as solver
+from jaxadmm.team import admm, duals, presolve, subproblems
+from jaxadmm.team import model as tm
 
 # the schedule of experiments/reproduce_r19.py ("tuned"): small penalties held for 50 outer
 # iterations, the Newton rows smaller still, then a gentle growth; with its team presolve
-TUNED = ["solver.penalty_initial=1e-2", "solver.newton_penalty_ratio=0.03",
-         "solver.penalty_hold_iterations=50", "solver.penalty_scaling=1.3",
-         "solver.penalty_max=100", "solver.inner_cost_tolerance=1e-6",
-         "solver.max_outer_iterations=300", "solver.constraint_tolerance=1e-4",
-         "solver.presolve=true", "solver.presolve_cost=team"]
+TUNED = [
+    "solver.penalty_initial=1e-2",
+    "solver.newton_penalty_ratio=0.03",
+    "solver.penalty_hold_iterations=50",
+    "solver.penalty_scaling=1.3",
+    "solver.penalty_max=100",
+    "solver.inner_cost_tolerance=1e-6",
+    "solver.max_outer_iterations=300",
+    "solver.constraint_tolerance=1e-4",
+    "solver.presolve=true",
+    "solver.presolve_cost=team",
+]
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +79,8 @@ def test_joint_matches_the_ipopt_optimum(di3_joint):
 def test_admm_cost_within_one_percent_of_joint(di3_admm, di3_joint):
     _, sol, _ = di3_admm
     gap = sol.cost / di3_joint.cost - 1.0
-    assert gap >= -1e-3          # the joint optimum is a lower bound here
-    assert gap <= 0.01           # measured +0.0002 % (+0.013 % with the old schedule)
+    assert gap >= -1e-3  # the joint optimum is a lower bound here
+    assert gap <= 0.01  # measured +0.0002 % (+0.013 % with the old schedule)
 
 
 def test_admm_on_c_is_within_one_percent_of_the_joint_solve():
@@ -79,23 +88,29 @@ def test_admm_on_c_is_within_one_percent_of_the_joint_solve():
     # stopped at 3.4627, +5 % over the joint solve's 3.297704 (see README, ADMM notes)
     config = jaxadmm.load_config(CONFIGS / "r19_3quad.toml", TUNED)
     sol = jaxadmm.solve(config, "admm")
-    joint = jaxadmm.solve(jaxadmm.load_config(CONFIGS / "r19_3quad.toml",
-                                              ["solver.max_outer_iterations=30"]), "joint")
+    joint = jaxadmm.solve(
+        jaxadmm.load_config(CONFIGS / "r19_3quad.toml", ["solver.max_outer_iterations=30"]), "joint"
+    )
     assert sol.converged and sol.max_violation <= 1e-4
     assert sol.max_cable_length_error_m <= 1e-4
     np.testing.assert_allclose(sol.load_states[-1, :3], [10.0, 0.0, 0.0], atol=1e-2)
-    assert sol.cost <= 1.01 * joint.cost          # measured 3.290651, 0.2 % below it
-    assert sol.cost <= 1.01 * 3.372497            # Ipopt's best known optimum
+    assert sol.cost <= 1.01 * joint.cost  # measured 3.290651, 0.2 % below it
+    assert sol.cost <= 1.01 * 3.372497  # Ipopt's best known optimum
 
 
 def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
     config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
-    team, data, guess = tm.from_config(config)
-    settings = admm.Settings(penalty_initial=1e-2, newton_penalty_ratio=0.25, penalty_hold=3,
-                             penalty_scaling=2.0, constraint_tolerance=0.0)
+    team, data, guess = build.from_config(config)
+    settings = admm.Settings(
+        penalty_initial=1e-2,
+        newton_penalty_ratio=0.25,
+        penalty_hold=3,
+        penalty_scaling=2.0,
+        constraint_tolerance=0.0,
+    )
     s = admm.init(team, data, guess.UL, guess.UA, settings, 6)
-    np.testing.assert_array_equal(s.mu.stage[..., :-1], 2.5e-3)   # force rows
-    np.testing.assert_array_equal(s.mu.stage[..., -1], 1e-2)      # cable length rows
+    np.testing.assert_array_equal(s.mu.stage[..., :-1], 2.5e-3)  # force rows
+    np.testing.assert_array_equal(s.mu.stage[..., -1], 1e-2)  # cable length rows
     np.testing.assert_array_equal(s.mu.terminal, 1e-2)
     sol = admm.solve(team, data, guess.UL, guess.UA, settings, max_outer_iterations=6)
     # the penalty each outer iteration used (the largest row): 3 held, then doubled each time
@@ -114,15 +129,16 @@ def test_parallel_admm_on_b_is_within_one_percent(di3_joint):
 def test_team_presolve_is_an_exact_rigid_team_motion(cable_model):
     # double integrators carried rigidly: the team rollout of the presolve's controls gives
     # back its trajectories, and every coupling constraint holds (forces, tensions, lengths)
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
-                                 [f"problem.cable_model={cable_model}"])
-    team, data, guess = tm.from_config(config)
-    (XL, XA), UL, UA = admm.presolve_load(team, data, guess.UL, guess.UA, cost="team")
+    config = jaxadmm.load_config(
+        CONFIGS / "r19_3di_3d.toml", [f"problem.cable_model={cable_model}"]
+    )
+    team, data, guess = build.from_config(config)
+    (XL, XA), UL, UA = presolve.presolve_load(team, data, guess.UL, guess.UA, cost="team")
     XL_sim, XA_sim = tm.simulate(team, data, UL, UA)
     np.testing.assert_allclose(XL_sim, XL, atol=1e-10)
     np.testing.assert_allclose(XA_sim, XA, atol=1e-10)
-    c = admm.constraint_values(team, data, XL, UL, XA, UA)
-    assert float(admm.max_violation(c)) < 1e-9
+    c = duals.constraint_values(team, data, XL, UL, XA, UA)
+    assert float(duals.max_violation(c)) < 1e-9
     np.testing.assert_allclose(XL[-1, :3], [10.0, 0.0, 0.0], atol=1e-3)  # near its goal (soft)
     # a feasible team motion, so no cheaper than the joint optimum (force model: 3.434193,
     # Ipopt; tension model: 3.626145, joint AL-iLQR). The force model's optimum keeps the
@@ -142,46 +158,56 @@ def small_team(b, agent="double_integrator"):
     overrides = [f"problem.num_agents={b}", "problem.knots=6", "solver.max_outer_iterations=2"]
     path = CONFIGS / ("r19_3di_3d.toml" if agent == "double_integrator" else "r19_3quad.toml")
     config = jaxadmm.load_config(path, overrides)
-    return config, *tm.from_config(config)
+    return config, *build.from_config(config)
 
 
 def test_batched_agent_block_equals_one_by_one():
     config, team, data, guess = small_team(3)
     settings = solver.admm_settings(config)
     XL, XA = tm.simulate(team, data, guess.UL, guess.UA)
-    c = admm.constraint_values(team, data, XL, guess.UL, XA, guess.UA)
+    c = duals.constraint_values(team, data, XL, guess.UL, XA, guess.UA)
     lam = jax.tree.map(lambda a: 0.1 * jnp.ones_like(a), c)
     mu = jax.tree.map(lambda a: 10.0 * jnp.ones_like(a), c)
-    batched = admm.solve_agents(team, data, XL, guess.UL, XA, lam, mu, guess.UA, settings, 50,
-                                50)
-    ad = admm._agent_data(team, data, XL, guess.UL, XA, lam, mu)
-    prob = admm.AgentSubproblem(team)
+    batched = subproblems.solve_agents(
+        team, data, XL, guess.UL, XA, lam, mu, guess.UA, settings, 50, 50
+    )
+    ad = subproblems._agent_data(team, data, XL, guess.UL, XA, lam, mu)
+    prob = subproblems.AgentSubproblem(team)
     for i in range(team.num_agents):
         di = jax.tree.map(lambda a: a[i], ad)
-        one = jaxadmm.ilqr.solve(prob, di, data.x0_agents[i], guess.UA[i], settings.inner, 50, 50)
+        one = jaxadmm.core.ilqr.solve(
+            prob, di, data.x0_agents[i], guess.UA[i], settings.inner, 50, 50
+        )
         np.testing.assert_allclose(batched.U[i], one.U, atol=1e-10)
         np.testing.assert_allclose(batched.X[i], one.X, atol=1e-10)
 
 
 def test_agent_subproblem_is_traced_once_whatever_b(monkeypatch):
     counts = {}
-    original = admm.AgentSubproblem.stage_residual
+    original = subproblems.AgentSubproblem.stage_residual
 
     def counting(self, *args):
         counts[self.team.num_agents] = counts.get(self.team.num_agents, 0) + 1
         return original(self, *args)
 
-    monkeypatch.setattr(admm.AgentSubproblem, "stage_residual", counting)
+    monkeypatch.setattr(subproblems.AgentSubproblem, "stage_residual", counting)
     for b in (2, 5):
         config, team, data, guess = small_team(b)
-        admm.solve.lower(team, data, guess.UL, guess.UA, solver.admm_settings(config),
-                         **solver.admm_static(config, "admm"))
+        admm.solve.lower(
+            team,
+            data,
+            guess.UL,
+            guess.UA,
+            solver.admm_settings(config),
+            **solver.admm_static(config, "admm"),
+        )
     assert counts[2] == counts[5] > 0
 
 
 def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
-                                 TUNED + ["problem.cable_model=tension"])
+    config = jaxadmm.load_config(
+        CONFIGS / "r19_3di_3d.toml", TUNED + ["problem.cable_model=tension"]
+    )
     sol = jaxadmm.solve(config, "admm-parallel")
     assert sol.converged and sol.max_violation <= 1e-4
     arrays, summary = io.load_result(jaxadmm.save(sol, tmp_path / "tension"))
@@ -193,19 +219,22 @@ def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
     assert sim["max_state_error"] < 1e-5
     assert sim["cable_length_error"].max() < 1e-4
     # equal tensions at both ends of every cable
-    np.testing.assert_allclose(arrays["load_controls"].T, arrays["agent_controls"][:, :, 3],
-                               atol=1e-3)
+    np.testing.assert_allclose(
+        arrays["load_controls"].T, arrays["agent_controls"][:, :, 3], atol=1e-3
+    )
     np.testing.assert_allclose(sol.load_states[-1, :3], [10.0, 0.0, 0.0], atol=1e-2)
 
 
 def test_tension_model_sequential_admm_with_team_presolve_is_near_the_joint_optimum():
     # without a presolve this diverges (see README); measured +0.57 %
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
-                                 TUNED + ["problem.cable_model=tension"])
+    config = jaxadmm.load_config(
+        CONFIGS / "r19_3di_3d.toml", TUNED + ["problem.cable_model=tension"]
+    )
     sol = jaxadmm.solve(config, "admm")
     # the joint solve with its own settings (TUNED's penalty cap of 100 would stop it short)
-    ref = jaxadmm.solve(jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml",
-                                            ["problem.cable_model=tension"]), "joint")
+    ref = jaxadmm.solve(
+        jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", ["problem.cable_model=tension"]), "joint"
+    )
     assert sol.converged and ref.converged
     assert sol.max_violation <= 1e-4
     assert ref.cost * (1 - 1e-3) <= sol.cost <= 1.01 * ref.cost

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import minimize
 
-from jaxadmm import auglag, ilqr
-from jaxadmm.status import Status
+from jaxadmm.core import auglag, ilqr
+from jaxadmm.core.status import Status
 
 N, DT, UMAX = 21, 0.1, 2.5
 CENTER, RADIUS = np.array([1.0, -0.1]), 0.35
@@ -59,31 +59,46 @@ def slsqp_reference(U0):
     cons = [
         {"type": "eq", "fun": lambda U: np_rollout(U)[-1] - GOAL},
         {"type": "ineq", "fun": lambda U: np.concatenate([UMAX - U, U + UMAX])},
-        {"type": "ineq", "fun": lambda U: np.sum((np_rollout(U)[:-1, :2] - CENTER) ** 2, 1)
-         - RADIUS**2},
+        {
+            "type": "ineq",
+            "fun": lambda U: np.sum((np_rollout(U)[:-1, :2] - CENTER) ** 2, 1) - RADIUS**2,
+        },
     ]
-    res = minimize(np_cost, U0, method="SLSQP", constraints=cons,
-                   options={"maxiter": 500, "ftol": 1e-10})
+    res = minimize(
+        np_cost, U0, method="SLSQP", constraints=cons, options={"maxiter": 500, "ftol": 1e-10}
+    )
     assert res.success, res.message
     return res.x.reshape(N - 1, 2), res.fun
 
 
 def test_auglag_meets_constraints_and_matches_slsqp():
-    data = dict(A=jnp.asarray(A), B=jnp.asarray(B), goal=jnp.asarray(GOAL),
-                center=jnp.asarray(CENTER))
+    data = dict(
+        A=jnp.asarray(A), B=jnp.asarray(B), goal=jnp.asarray(GOAL), center=jnp.asarray(CENTER)
+    )
     U0 = np.zeros((N - 1, 2))
-    U0[:, 1] = 0.3                                   # pass above the obstacle
-    settings = auglag.Settings(constraint_tolerance=1e-7, penalty_initial=10.0,
-                               penalty_scaling=10.0, inner=ilqr.Settings(cost_tolerance=1e-10))
-    sol = auglag.solve(ObstacleProblem(), data, jnp.zeros(4), jnp.asarray(U0), settings,
-                       max_outer_iterations=30, inner_max_iterations=100)
+    U0[:, 1] = 0.3  # pass above the obstacle
+    settings = auglag.Settings(
+        constraint_tolerance=1e-7,
+        penalty_initial=10.0,
+        penalty_scaling=10.0,
+        inner=ilqr.Settings(cost_tolerance=1e-10),
+    )
+    sol = auglag.solve(
+        ObstacleProblem(),
+        data,
+        jnp.zeros(4),
+        jnp.asarray(U0),
+        settings,
+        max_outer_iterations=30,
+        inner_max_iterations=100,
+    )
     assert int(sol.status) == Status.CONVERGED
     U = np.asarray(sol.U)
-    X = np_rollout(U.reshape(-1))                    # re-simulated independently
+    X = np_rollout(U.reshape(-1))  # re-simulated independently
     assert np.max(np.abs(U)) <= UMAX + 1e-6
-    assert np.max(np.abs(U)) > UMAX - 1e-3          # the bounds are active
+    assert np.max(np.abs(U)) > UMAX - 1e-3  # the bounds are active
     clearance = np.linalg.norm(X[:-1, :2] - CENTER, axis=1) - RADIUS
-    assert clearance.min() > -1e-6 and clearance.min() < 1e-4   # the obstacle is active too
+    assert clearance.min() > -1e-6 and clearance.min() < 1e-4  # the obstacle is active too
     np.testing.assert_allclose(X[-1], GOAL, atol=1e-6)
     U_ref, J_ref = slsqp_reference(U0.reshape(-1))
     np.testing.assert_allclose(float(sol.cost), J_ref, rtol=1e-5)

@@ -16,18 +16,28 @@ import sys
 import jax
 import numpy as np
 import pytest
-
-import jaxadmm
-from jaxadmm import batch, cli
-from jaxadmm.config import ConfigError
 from conftest import CONFIGS, ROOT
 
+import jaxadmm
+from jaxadmm.app import batch, cli
+from jaxadmm.app.config import ConfigError
+
 DI3 = CONFIGS / "r19_3di_3d.toml"
-RANGES = ["batch.radius=[0.7, 1.1]", "batch.height=[1.0, 1.6]", "batch.azimuth_offset=[0, 1]",
-          "batch.goal_distance=[5, 10]", "batch.goal_heading=[-0.5, 0.5]",
-          "batch.load_mass=[0.5, 1.5]", "batch.agent_mass=[0.8, 1.2]"]
-SMALL = batch.TUNED + ["problem.knots=5", "solver.max_outer_iterations=20",
-                       "solver.inner_max_iterations=10", "solver.inner_first_max_iterations=30"]
+RANGES = [
+    "batch.radius=[0.7, 1.1]",
+    "batch.height=[1.0, 1.6]",
+    "batch.azimuth_offset=[0, 1]",
+    "batch.goal_distance=[5, 10]",
+    "batch.goal_heading=[-0.5, 0.5]",
+    "batch.load_mass=[0.5, 1.5]",
+    "batch.agent_mass=[0.8, 1.2]",
+]
+SMALL = batch.TUNED + [
+    "problem.knots=5",
+    "solver.max_outer_iterations=20",
+    "solver.inner_max_iterations=10",
+    "solver.inner_first_max_iterations=30",
+]
 OVERRIDES = SMALL + RANGES
 NUM, SEED = 4, 1
 FIELDS = ("load_states", "load_controls", "agent_states", "agent_controls")
@@ -39,13 +49,19 @@ def config(extra=()):
 
 # --- sampler and [batch] validation (nothing compiled) ---------------------------------------
 
+
 def test_sampler_ranges_and_reproducibility():
     c = config()
     s = batch.sample_formations(c, 200, seed=3)
-    for key, (lo, hi) in (("radius", (0.7, 1.1)), ("height", (1.0, 1.6)),
-                          ("azimuth_offset", (0, 1)), ("goal_distance", (5, 10)),
-                          ("goal_heading", (-0.5, 0.5)), ("load_mass", (0.5, 1.5)),
-                          ("agent_mass", (0.8, 1.2))):
+    for key, (lo, hi) in (
+        ("radius", (0.7, 1.1)),
+        ("height", (1.0, 1.6)),
+        ("azimuth_offset", (0, 1)),
+        ("goal_distance", (5, 10)),
+        ("goal_heading", (-0.5, 0.5)),
+        ("load_mass", (0.5, 1.5)),
+        ("agent_mass", (0.8, 1.2)),
+    ):
         v = s[key]
         assert v.shape == (200,) and np.all((v >= lo) & (v <= hi)), key
         assert np.ptp(v) > 0.5 * (hi - lo), key  # actually spread over the range
@@ -63,8 +79,9 @@ def test_sampler_ranges_and_reproducibility():
         np.testing.assert_array_equal(s[k][:7], fewer[k])
     assert not np.allclose(s["radius"], other["radius"])
     # the seed defaults to batch.seed
-    np.testing.assert_array_equal(batch.sample_formations(config(["batch.seed=3"]), 5)["radius"],
-                                  s["radius"][:5])
+    np.testing.assert_array_equal(
+        batch.sample_formations(config(["batch.seed=3"]), 5)["radius"], s["radius"][:5]
+    )
     # a parameter without a range keeps the config's value; a cable-length range sets heights
     fixed = jaxadmm.load_config(DI3, SMALL + ["batch.cable_length=[2.0, 2.5]"])
     f = batch.sample_formations(fixed, 50, seed=0)
@@ -80,25 +97,37 @@ def test_sampler_ranges_and_reproducibility():
     assert cfgs[1].formation["load_goal"] == s["load_goal"][1].tolist()
 
 
-@pytest.mark.parametrize("extra, field", [
-    (["batch.radius=[1.1, 0.7]"], "batch.radius"),
-    (["batch.load_mass=[1.0, 2.0, 3.0]"], "batch.load_mass"),
-    (["batch.load_mass=[0.0, 2.0]"], "batch.load_mass"),
-    (["batch.cable_length=[2.0, 3.0]"], "batch.cable_length"),          # and a height range
-    (["batch.radius=[0.2, 0.5]", "problem.agent=quadrotor", "agent.Q=0.01", "agent.R=1e-4",
-      "agent.Qf=1e3"], "batch.radius"),                                  # quadrotors collide
-    (["batch.chunk_size=0"], "batch.chunk_size"),
-    (["batch.scheduler=greedy"], "batch.scheduler"),
-    (["batch.refill_every=0"], "batch.refill_every"),
-    (["batch.threads=-1"], "batch.threads"),
-    (["batch.bogus=1"], "batch.bogus"),
-])
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        (["batch.radius=[1.1, 0.7]"], "batch.radius"),
+        (["batch.load_mass=[1.0, 2.0, 3.0]"], "batch.load_mass"),
+        (["batch.load_mass=[0.0, 2.0]"], "batch.load_mass"),
+        (["batch.cable_length=[2.0, 3.0]"], "batch.cable_length"),  # and a height range
+        (
+            [
+                "batch.radius=[0.2, 0.5]",
+                "problem.agent=quadrotor",
+                "agent.Q=0.01",
+                "agent.R=1e-4",
+                "agent.Qf=1e3",
+            ],
+            "batch.radius",
+        ),  # quadrotors collide
+        (["batch.chunk_size=0"], "batch.chunk_size"),
+        (["batch.scheduler=greedy"], "batch.scheduler"),
+        (["batch.refill_every=0"], "batch.refill_every"),
+        (["batch.threads=-1"], "batch.threads"),
+        (["batch.bogus=1"], "batch.bogus"),
+    ],
+)
 def test_bad_batch_sections(extra, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         config(extra)
     with pytest.raises(ConfigError, match="cable_length"):
-        jaxadmm.load_config(DI3, SMALL + ["batch.radius=[0.5, 2.0]",
-                                          "batch.cable_length=[1.5, 3.0]"])
+        jaxadmm.load_config(
+            DI3, SMALL + ["batch.radius=[0.5, 2.0]", "batch.cable_length=[1.5, 3.0]"]
+        )
 
 
 def test_loop_scheduler_runs_on_one_device():
@@ -109,18 +138,22 @@ def test_loop_scheduler_runs_on_one_device():
 
 # --- solves --------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def results():
     """The same 4 problems on 3 lanes (the fourth takes the first lane that stops) and on 4,
     and by the chunks scheduler in chunks of 3 (the second one padded)."""
     c = config()
-    return {3: batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False,
-                                 scheduler="refill"),
-            4: batch.solve_batch(c, NUM, seed=SEED, chunk_size=4, progress=False),
-            "chunks": batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False,
-                                        scheduler="chunks"),
-            "loop": batch.solve_batch(c, NUM, seed=SEED, progress=False, scheduler="loop",
-                                      chunk_size=3)}
+    return {
+        3: batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False, scheduler="refill"),
+        4: batch.solve_batch(c, NUM, seed=SEED, chunk_size=4, progress=False),
+        "chunks": batch.solve_batch(
+            c, NUM, seed=SEED, chunk_size=3, progress=False, scheduler="chunks"
+        ),
+        "loop": batch.solve_batch(
+            c, NUM, seed=SEED, progress=False, scheduler="loop", chunk_size=3
+        ),
+    }
 
 
 def test_batched_equals_single_solves(results):
@@ -148,8 +181,8 @@ def test_batched_equals_single_solves(results):
         assert got.summary()["model"] == one.summary()["model"]
         assert got.summary()["load_goal"] == pytest.approx(one.summary()["load_goal"])
         # padded histories: NaN past each problem's last outer iteration
-        assert np.all(np.isnan(arrays["violation_history"][i, got.outer_iterations:]))
-        assert np.all(np.isfinite(arrays["violation_history"][i, :got.outer_iterations]))
+        assert np.all(np.isnan(arrays["violation_history"][i, got.outer_iterations :]))
+        assert np.all(np.isfinite(arrays["violation_history"][i, : got.outer_iterations]))
 
 
 def test_lanes_refill_and_chunks_agree(results):
@@ -186,23 +219,32 @@ def test_lanes_refill_and_chunks_agree(results):
 def test_quadrotor_batch_equals_single_solves():
     """The batch issue's own case: 3 quadrotors (N = 15, `TUNED` + `BATCH_CAPS`), 3 sampled
     formations on 3 lanes, each equal to its single solve to 1e-8."""
-    c = jaxadmm.load_config(None, batch.TUNED + batch.BATCH_CAPS + [
-        "batch.radius=[0.8, 1.1]", "batch.height=[1.1, 1.5]", "batch.goal_distance=[5, 10]",
-        "batch.goal_heading=[-3, 3]"])
+    c = jaxadmm.load_config(
+        None,
+        batch.TUNED
+        + batch.BATCH_CAPS
+        + [
+            "batch.radius=[0.8, 1.1]",
+            "batch.height=[1.1, 1.5]",
+            "batch.goal_distance=[5, 10]",
+            "batch.goal_heading=[-3, 3]",
+        ],
+    )
     r = batch.solve_batch(c, 3, seed=2, progress=False)
     assert r.num_converged == 3
     for got, cfg in zip(r.solutions, batch.problem_configs(r.config, r.samples)):
         one = jaxadmm.solve(cfg)
         assert (got.status, got.outer_iterations) == (one.status, one.outer_iterations)
         for k in FIELDS:
-            np.testing.assert_allclose(getattr(got, k), getattr(one, k), rtol=0, atol=1e-8,
-                                       err_msg=k)
+            np.testing.assert_allclose(
+                getattr(got, k), getattr(one, k), rtol=0, atol=1e-8, err_msg=k
+            )
         assert got.cost == pytest.approx(one.cost, abs=1e-8)
 
 
 SHARDED = """
 import sys, numpy as np, jax, jaxadmm
-from jaxadmm import batch
+from jaxadmm.app import batch
 assert len(jax.devices()) == 4, jax.devices()
 c = jaxadmm.load_config(sys.argv[1], sys.argv[3:])
 for scheduler in ("chunks", "refill"):
@@ -215,27 +257,51 @@ for scheduler in ("chunks", "refill"):
 
 def test_sharded_equals_unsharded(results, tmp_path):
     out = tmp_path / "sharded_"
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
-               JAX_PLATFORMS="cpu", JAXADMM_NO_CACHE="1")
-    proc = subprocess.run([sys.executable, "-c", SHARDED.format(num=NUM, seed=SEED), str(DI3),
-                           str(out)] + OVERRIDES, env=env, capture_output=True, text=True,
-                          timeout=300, cwd=ROOT)
+    env = dict(
+        os.environ,
+        XLA_FLAGS="--xla_force_host_platform_device_count=4",
+        JAX_PLATFORMS="cpu",
+        JAXADMM_NO_CACHE="1",
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", SHARDED.format(num=NUM, seed=SEED), str(DI3), str(out)] + OVERRIDES,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     ref = results[4].arrays()
     for scheduler in ("chunks", "refill"):
         with np.load(f"{out}{scheduler}.npz") as z:
             assert set(z.files) == set(ref)
             for k in ref:
-                np.testing.assert_allclose(z[k], ref[k], rtol=0, atol=1e-8,
-                                           err_msg=f"{scheduler} {k}")
+                np.testing.assert_allclose(
+                    z[k], ref[k], rtol=0, atol=1e-8, err_msg=f"{scheduler} {k}"
+                )
 
 
 # --- command line --------------------------------------------------------------------------
 
+
 def cli_args(out, *extra):
     sets = [a for o in OVERRIDES for a in ("--set", o)]
-    return ["batch", str(DI3), "--num", str(NUM), "--seed", str(SEED), "--chunk", "3",
-            "--out", str(out), "--quiet", *sets, *extra]
+    return [
+        "batch",
+        str(DI3),
+        "--num",
+        str(NUM),
+        "--seed",
+        str(SEED),
+        "--chunk",
+        "3",
+        "--out",
+        str(out),
+        "--quiet",
+        *sets,
+        *extra,
+    ]
 
 
 def test_cli_batch_files_and_exit_codes(results, tmp_path, capsys, monkeypatch):
@@ -245,8 +311,7 @@ def test_cli_batch_files_and_exit_codes(results, tmp_path, capsys, monkeypatch):
     r = results[3]
     assert rc == (0 if r.num_converged == NUM else 1) == 1  # some hit the iteration cap
     names = {p.name for p in out.iterdir()}
-    assert names == {"batch.npz", "batch_summary.json", "batch_success.png",
-                     "batch_iterations.png"}
+    assert names == {"batch.npz", "batch_summary.json", "batch_success.png", "batch_iterations.png"}
     summary = json.loads((out / "batch_summary.json").read_text())
     assert summary["num_problems"] == NUM and summary["chunk_size"] == 3
     assert summary["devices"] == 1
@@ -256,13 +321,21 @@ def test_cli_batch_files_and_exit_codes(results, tmp_path, capsys, monkeypatch):
     p = summary["problems"]
     assert len(p) == NUM
     for i, entry in enumerate(p):
-        for key in ("status", "converged", "outer_iterations", "cost", "max_violation",
-                    "max_cable_length_error_m", "model", "load_start", "load_goal"):
+        for key in (
+            "status",
+            "converged",
+            "outer_iterations",
+            "cost",
+            "max_violation",
+            "max_cable_length_error_m",
+            "model",
+            "load_start",
+            "load_goal",
+        ):
             assert key in entry
         assert entry["outer_iterations"] == r.solutions[i].outer_iterations
         assert entry["model"]["load_mass"] == pytest.approx(r.samples["load_mass"][i])
-        assert entry["model"]["cable_length"] == pytest.approx(
-            [r.samples["cable_length"][i]] * 3)
+        assert entry["model"]["cable_length"] == pytest.approx([r.samples["cable_length"][i]] * 3)
     with np.load(out / "batch.npz") as z:
         assert z["agent_states"].shape == (NUM, 3, 5, 6)
         assert z["t"].shape == (NUM, 5)
@@ -280,22 +353,30 @@ def test_cli_batch_files_and_exit_codes(results, tmp_path, capsys, monkeypatch):
     assert len(err.splitlines()) == 1 and "--force" in err
     assert (out / "batch.npz").stat().st_mtime_ns == before
     # loose tolerances (numbers only: the same compiled shape): every problem converges
-    loose = ["--set", "solver.constraint_tolerance=1e3", "--set", "solver.dual_tolerance=1e6",
-             "--force"]
+    loose = [
+        "--set",
+        "solver.constraint_tolerance=1e3",
+        "--set",
+        "solver.dual_tolerance=1e6",
+        "--force",
+    ]
     assert cli.main(cli_args(out, *loose)) == 0
     assert json.loads((out / "batch_summary.json").read_text())["success_rate"] == 1.0
 
 
-@pytest.mark.parametrize("extra", [
-    ["--num", "0"],
-    ["--chunk", "0"],
-    ["--devices", "9"],
-    ["--method", "joint"],
-    ["--set", "batch.radius=[2, 1]"],
-    ["--set", "solver.method=joint"],
-    ["--set", "batch.goal_heading=[0, 1]", "--set", "batch.bogus=2"],
-    ["--num", "many"],
-])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["--num", "0"],
+        ["--chunk", "0"],
+        ["--devices", "9"],
+        ["--method", "joint"],
+        ["--set", "batch.radius=[2, 1]"],
+        ["--set", "solver.method=joint"],
+        ["--set", "batch.goal_heading=[0, 1]", "--set", "batch.bogus=2"],
+        ["--num", "many"],
+    ],
+)
 def test_cli_batch_bad_input(tmp_path, capsys, extra, monkeypatch):
     monkeypatch.setattr(batch, "solve_batch", lambda *a, **k: pytest.fail("solved"))
     out = tmp_path / "bad"

@@ -14,11 +14,12 @@ import subprocess
 import sys
 
 import pytest
+from test_config import BAD_INPUTS, DI3, CompileWatch, write_case
 
 import jaxadmm
-from jaxadmm import cli, io
-from jaxadmm.config import ConfigError, load_config
-from test_config import BAD_INPUTS, DI3, CompileWatch, write_case
+from jaxadmm.app import cli
+from jaxadmm.app import results as io
+from jaxadmm.app.config import ConfigError, load_config
 
 SMALL = ["--set", "problem.knots=5", "--set", "solver.max_outer_iterations=1"]
 # tolerances one outer iteration meets (primal ~19, dual ~42 on this problem)
@@ -57,6 +58,7 @@ def assert_one_error_line(err: str, expected: str | None = None):
 @pytest.fixture
 def no_solve(monkeypatch):
     """Fail the test if the CLI gets as far as solving."""
+
     def forbidden(*a, **k):
         raise AssertionError("bad input reached the solver")
 
@@ -73,8 +75,9 @@ def test_bad_input_exit_2_one_line_nothing_written(tmp_path, workdir, capsys, no
     sets = [a for o in overrides for a in ("--set", o)]
     with CompileWatch() as w:
         rc, out, err = run_cli(capsys, ["solve", str(cfg), *sets])
-        rc_out, _, err_out = run_cli(capsys, ["solve", str(cfg), "--out",
-                                              str(tmp_path / "run"), *sets])
+        rc_out, _, err_out = run_cli(
+            capsys, ["solve", str(cfg), "--out", str(tmp_path / "run"), *sets]
+        )
     assert rc == 2 and rc_out == 2
     assert out == ""
     assert_one_error_line(err, str(info.value))
@@ -90,8 +93,9 @@ def test_missing_config_file(workdir, capsys, no_solve):
     assert listing(workdir) == set()
 
 
-@pytest.mark.parametrize("argv", [["solve", "--bogus"], ["solve", "--method", "newton"],
-                                  ["frobnicate"], [], ["view"]])
+@pytest.mark.parametrize(
+    "argv", [["solve", "--bogus"], ["solve", "--method", "newton"], ["frobnicate"], [], ["view"]]
+)
 def test_usage_errors(workdir, capsys, no_solve, argv):
     rc, out, err = run_cli(capsys, argv)
     assert rc == 2
@@ -114,8 +118,7 @@ def test_out_is_a_file_or_below_one(workdir, capsys, no_solve):
     assert listing(workdir) == {"afile"}
 
 
-@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0,
-                    reason="root may write anywhere")
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root may write anywhere")
 def test_unwritable_out(workdir, capsys, no_solve):
     ro = workdir / "ro"
     ro.mkdir()
@@ -169,9 +172,19 @@ def test_subprocess_no_traceback(tmp_path):
         wd.mkdir()
         cfg = wd / "c.toml"
         cfg.write_text(text if text is not None else DI3.read_text())
-        procs.append((wd, subprocess.Popen(
-            [sys.executable, "-m", "jaxadmm.cli", "solve", "c.toml", *extra], cwd=wd, env=env,
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
+        procs.append(
+            (
+                wd,
+                subprocess.Popen(
+                    [sys.executable, "-m", "jaxadmm.app.cli", "solve", "c.toml", *extra],
+                    cwd=wd,
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                ),
+            )
+        )
     for wd, p in procs:
         out, err = p.communicate(timeout=120)
         assert p.returncode == 2, err
@@ -182,6 +195,7 @@ def test_subprocess_no_traceback(tmp_path):
 
 
 # --- real (small) solves ---------------------------------------------------------------------
+
 
 def test_solve_exit_codes_status_and_force(workdir, capsys):
     out_dir = workdir / "run"
@@ -205,30 +219,33 @@ def test_solve_exit_codes_status_and_force(workdir, capsys):
     assert {p.name: p.read_bytes() for p in out_dir.iterdir()} == before
 
     # converged (loose tolerances, the same compiled shape) with --force: exit 0, overwritten
-    rc, out, err = run_cli(capsys, ["solve", str(DI3), "--out", str(out_dir), "--force",
-                                    "--quiet", *SMALL, *LOOSE])
+    rc, out, err = run_cli(
+        capsys, ["solve", str(DI3), "--out", str(out_dir), "--force", "--quiet", *SMALL, *LOOSE]
+    )
     assert rc == 0, err
     assert "status converged" in out and "outer   1" not in out
     arrays, summary = io.load_result(out_dir)
     assert summary["status"] == "converged" and summary["converged"] is True
     assert summary["max_violation"] <= 1e3
     json.loads((out_dir / "summary.json").read_text())  # strict JSON
-    assert listing(workdir) == {"run", *(f"run/{n}" for n in
-                                         ("result.npz", "summary.json", "trajectories.png",
-                                          "violation.png"))}
+    assert listing(workdir) == {
+        "run",
+        *(f"run/{n}" for n in ("result.npz", "summary.json", "trajectories.png", "violation.png")),
+    }
 
 
 def test_nan_guess_through_cli_is_saved_as_non_finite(workdir, capsys, monkeypatch):
     """A NaN initial guess (not expressible in a config) is reported, saved, exit 1."""
     import jax.numpy as jnp
 
-    from jaxadmm import team as tm
+    from jaxadmm.app import build
+    from jaxadmm.team import model as tm
 
-    real = tm.from_config
+    real = build.from_config
 
     def nan_guess(config):
         team, data, guess = real(config)
-        return team, data, tm.Guess(guess.UL.at[0, 0].set(jnp.nan), guess.UA)
+        return team, data, build.Guess(guess.UL.at[0, 0].set(jnp.nan), guess.UA)
 
     monkeypatch.setattr(tm, "from_config", nan_guess)
     rc, out, err = run_cli(capsys, ["solve", str(DI3), "--out", "run", *SMALL, *LOOSE])
@@ -237,8 +254,10 @@ def test_nan_guess_through_cli_is_saved_as_non_finite(workdir, capsys, monkeypat
     arrays, summary = io.load_result(workdir / "run")
     assert summary["status"] == "non-finite" and summary["converged"] is False
     assert summary["max_violation"] is None  # NaN is written as null (strict JSON)
-    json.loads((workdir / "run" / "summary.json").read_text(),
-               parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+    json.loads(
+        (workdir / "run" / "summary.json").read_text(),
+        parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"),
+    )
 
 
 def test_write_failure_after_solve_is_one_line(workdir, capsys, monkeypatch):

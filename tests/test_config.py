@@ -15,8 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from jaxadmm import config as C
-from jaxadmm.config import SCHEMA, Config, ConfigError, from_dict, load_config
+from jaxadmm.app import config as C
+from jaxadmm.app.config import SCHEMA, Config, ConfigError, from_dict, load_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DI3 = ROOT / "configs" / "r19_3di_3d.toml"
@@ -25,6 +25,7 @@ DI2 = ROOT / "configs" / "r19_2di_2d.toml"
 
 
 # --- a tiny TOML writer (enough for configs: tables of scalars and flat lists) -------------
+
 
 def _toml_value(v) -> str:
     if isinstance(v, bool):
@@ -63,10 +64,12 @@ def raw_of(path) -> dict:
 # --- the table of bad inputs ---------------------------------------------------------------
 # (id, base config, edit(raw) -> raw or a str of TOML text, --set overrides, field, reason)
 
+
 def _set(section, key, value):
     def edit(raw):
         raw.setdefault(section, {})[key] = value
         return raw
+
     return edit
 
 
@@ -74,6 +77,7 @@ def _delete(section, key):
     def edit(raw):
         del raw[section][key]
         return raw
+
     return edit
 
 
@@ -82,6 +86,7 @@ def _sets(*edits):
         for e in edits:
             raw = e(raw)
         return raw
+
     return edit
 
 
@@ -93,152 +98,446 @@ BAD_INPUTS = [
     # structure and types
     ("unknown-section", DI3, _set("bogus", "x", 1), [], "[bogus]", "unknown section"),
     ("unknown-key", DI3, _set("problem", "bogus", 1), [], "problem.bogus", "unknown key"),
-    ("top-level-key", DI3, _text('knots = 5\n[problem]\nagent = "quadrotor"\n'), [],
-     "[knots]", "unknown section"),
-    ("int-as-string", DI3, _set("problem", "knots", "5"), [], "problem.knots",
-     "must be an integer"),
-    ("int-as-float", DI3, _set("problem", "knots", 5.0), [], "problem.knots",
-     "must be an integer"),
-    ("float-as-string", DI3, _set("problem", "horizon", "long"), [], "problem.horizon",
-     "must be a number"),
-    ("bool-as-int", DI3, _set("problem", "terminal_goal", 1), [], "problem.terminal_goal",
-     "must be true or false"),
-    ("list-of-strings", DI3, _set("load", "Q", ["a", "b"]), [], "load.Q",
-     "must be a number or a list of numbers"),
-    ("empty-list", DI3, _set("formation", "load_goal", []), [], "formation.load_goal",
-     "must be a list of numbers"),
-    ("table-as-key", DI3, _set("problem", "knots", {"a": 1}), [], "problem.knots",
-     "must be an integer"),
+    (
+        "top-level-key",
+        DI3,
+        _text('knots = 5\n[problem]\nagent = "quadrotor"\n'),
+        [],
+        "[knots]",
+        "unknown section",
+    ),
+    (
+        "int-as-string",
+        DI3,
+        _set("problem", "knots", "5"),
+        [],
+        "problem.knots",
+        "must be an integer",
+    ),
+    ("int-as-float", DI3, _set("problem", "knots", 5.0), [], "problem.knots", "must be an integer"),
+    (
+        "float-as-string",
+        DI3,
+        _set("problem", "horizon", "long"),
+        [],
+        "problem.horizon",
+        "must be a number",
+    ),
+    (
+        "bool-as-int",
+        DI3,
+        _set("problem", "terminal_goal", 1),
+        [],
+        "problem.terminal_goal",
+        "must be true or false",
+    ),
+    (
+        "list-of-strings",
+        DI3,
+        _set("load", "Q", ["a", "b"]),
+        [],
+        "load.Q",
+        "must be a number or a list of numbers",
+    ),
+    (
+        "empty-list",
+        DI3,
+        _set("formation", "load_goal", []),
+        [],
+        "formation.load_goal",
+        "must be a list of numbers",
+    ),
+    (
+        "table-as-key",
+        DI3,
+        _set("problem", "knots", {"a": 1}),
+        [],
+        "problem.knots",
+        "must be an integer",
+    ),
     ("section-not-table", DI3, _text('problem = 5\n'), [], "[problem]", "must be a table"),
-    ("missing-agent", DI3, _delete("problem", "agent"), [], "problem.agent",
-     "required field missing"),
-    ("missing-num-agents", DI3, _delete("problem", "num_agents"), [], "problem.num_agents",
-     "required field missing"),
-    ("missing-dim", DI3, _delete("problem", "dim"), [], "problem.dim",
-     "required field missing"),
+    (
+        "missing-agent",
+        DI3,
+        _delete("problem", "agent"),
+        [],
+        "problem.agent",
+        "required field missing",
+    ),
+    (
+        "missing-num-agents",
+        DI3,
+        _delete("problem", "num_agents"),
+        [],
+        "problem.num_agents",
+        "required field missing",
+    ),
+    ("missing-dim", DI3, _delete("problem", "dim"), [], "problem.dim", "required field missing"),
     # non-positive physical quantities
     ("zero-agent-mass", DI3, _set("agent", "mass", 0.0), [], "agent.mass", "must be > 0"),
-    ("negative-agent-mass-list", DI3, _set("agent", "mass", [1.0, -1.0, 1.0]), [],
-     "agent.mass", "must be > 0"),
+    (
+        "negative-agent-mass-list",
+        DI3,
+        _set("agent", "mass", [1.0, -1.0, 1.0]),
+        [],
+        "agent.mass",
+        "must be > 0",
+    ),
     ("zero-load-mass", DI3, _set("load", "mass", 0), [], "load.mass", "must be > 0"),
-    ("zero-inertia", QUAD, _set("agent", "inertia", [0.0023, 0.0, 0.004]), [], "agent.inertia",
-     "must be > 0"),
-    ("inertia-length", QUAD, _set("agent", "inertia", [0.0023, 0.004]), [], "agent.inertia",
-     "must have 3 entries"),
-    ("negative-cable-length", DI3, _set("formation", "cable_length", -1.0), [],
-     "formation.cable_length", "must be > 0"),
-    ("zero-horizon", DI3, _set("problem", "horizon", 0.0), [], "problem.horizon",
-     "must be > 0"),
-    ("negative-horizon", DI3, _set("problem", "horizon", -5.0), [], "problem.horizon",
-     "must be > 0"),
+    (
+        "zero-inertia",
+        QUAD,
+        _set("agent", "inertia", [0.0023, 0.0, 0.004]),
+        [],
+        "agent.inertia",
+        "must be > 0",
+    ),
+    (
+        "inertia-length",
+        QUAD,
+        _set("agent", "inertia", [0.0023, 0.004]),
+        [],
+        "agent.inertia",
+        "must have 3 entries",
+    ),
+    (
+        "negative-cable-length",
+        DI3,
+        _set("formation", "cable_length", -1.0),
+        [],
+        "formation.cable_length",
+        "must be > 0",
+    ),
+    ("zero-horizon", DI3, _set("problem", "horizon", 0.0), [], "problem.horizon", "must be > 0"),
+    (
+        "negative-horizon",
+        DI3,
+        _set("problem", "horizon", -5.0),
+        [],
+        "problem.horizon",
+        "must be > 0",
+    ),
     ("one-knot", DI3, _set("problem", "knots", 1), [], "problem.knots", "must be >= 2"),
     ("zero-knots", DI3, _set("problem", "knots", 0), [], "problem.knots", "must be >= 2"),
     ("huge-knots", DI3, _set("problem", "knots", 10**30), [], "problem.knots", "must be <="),
-    ("huge-int-as-float", DI3, _set("load", "mass", 10**400), [], "load.mass",
-     "too large for a float"),
-    ("zero-penalty", DI3, _set("solver", "penalty_initial", 0.0), [], "solver.penalty_initial",
-     "must be > 0"),
+    (
+        "huge-int-as-float",
+        DI3,
+        _set("load", "mass", 10**400),
+        [],
+        "load.mass",
+        "too large for a float",
+    ),
+    (
+        "zero-penalty",
+        DI3,
+        _set("solver", "penalty_initial", 0.0),
+        [],
+        "solver.penalty_initial",
+        "must be > 0",
+    ),
     ("negative-weight", DI3, _set("agent", "Q", -1.0), [], "agent.Q", "must be >= 0"),
     # non-finite numbers (TOML nan / inf)
     ("nan-weight", DI3, _set("load", "Q", math.nan), [], "load.Q", "must be a finite number"),
-    ("inf-horizon", DI3, _set("problem", "horizon", math.inf), [], "problem.horizon",
-     "must be a finite number"),
-    ("nan-goal", DI3, _set("formation", "load_goal", [math.nan, 0.0, 0.0]), [],
-     "formation.load_goal", "must be a finite number"),
-    ("neg-inf-azimuth", DI3, _set("formation", "azimuth_offset", -math.inf), [],
-     "formation.azimuth_offset", "must be a finite number"),
-    ("nan-initial-control", DI3, _set("solver", "initial_control", math.nan), [],
-     "solver.initial_control", "must be a finite number"),
-    ("nan-in-weight-list", DI3, _set("agent", "R", [1.0, 1.0, 1.0, math.nan, 1.0, 1.0]), [],
-     "agent.R", "must be a finite number"),
+    (
+        "inf-horizon",
+        DI3,
+        _set("problem", "horizon", math.inf),
+        [],
+        "problem.horizon",
+        "must be a finite number",
+    ),
+    (
+        "nan-goal",
+        DI3,
+        _set("formation", "load_goal", [math.nan, 0.0, 0.0]),
+        [],
+        "formation.load_goal",
+        "must be a finite number",
+    ),
+    (
+        "neg-inf-azimuth",
+        DI3,
+        _set("formation", "azimuth_offset", -math.inf),
+        [],
+        "formation.azimuth_offset",
+        "must be a finite number",
+    ),
+    (
+        "nan-initial-control",
+        DI3,
+        _set("solver", "initial_control", math.nan),
+        [],
+        "solver.initial_control",
+        "must be a finite number",
+    ),
+    (
+        "nan-in-weight-list",
+        DI3,
+        _set("agent", "R", [1.0, 1.0, 1.0, math.nan, 1.0, 1.0]),
+        [],
+        "agent.R",
+        "must be a finite number",
+    ),
     # counts and names
-    ("zero-agents", DI3, _set("problem", "num_agents", 0), [], "problem.num_agents",
-     "must be >= 1"),
-    ("negative-agents", DI3, _set("problem", "num_agents", -2), [], "problem.num_agents",
-     "must be >= 1"),
-    ("unknown-agent", DI3, _set("problem", "agent", "blimp"), [], "problem.agent",
-     "must be one of quadrotor, double_integrator"),
-    ("unknown-integrator", DI3, _set("problem", "integrator", "euler"), [], "problem.integrator",
-     "must be one of"),
-    ("unknown-cable-model", DI3, _set("problem", "cable_model", "rope"), [],
-     "problem.cable_model", "must be one of force, tension"),
-    ("unknown-method", DI3, _set("solver", "method", "newton"), [], "solver.method",
-     "must be one of admm, admm-parallel, joint"),
-    ("unknown-guess", DI3, _set("solver", "initial_guess", "random"), [],
-     "solver.initial_guess", "must be one of"),
+    (
+        "zero-agents",
+        DI3,
+        _set("problem", "num_agents", 0),
+        [],
+        "problem.num_agents",
+        "must be >= 1",
+    ),
+    (
+        "negative-agents",
+        DI3,
+        _set("problem", "num_agents", -2),
+        [],
+        "problem.num_agents",
+        "must be >= 1",
+    ),
+    (
+        "unknown-agent",
+        DI3,
+        _set("problem", "agent", "blimp"),
+        [],
+        "problem.agent",
+        "must be one of quadrotor, double_integrator",
+    ),
+    (
+        "unknown-integrator",
+        DI3,
+        _set("problem", "integrator", "euler"),
+        [],
+        "problem.integrator",
+        "must be one of",
+    ),
+    (
+        "unknown-cable-model",
+        DI3,
+        _set("problem", "cable_model", "rope"),
+        [],
+        "problem.cable_model",
+        "must be one of force, tension",
+    ),
+    (
+        "unknown-method",
+        DI3,
+        _set("solver", "method", "newton"),
+        [],
+        "solver.method",
+        "must be one of admm, admm-parallel, joint",
+    ),
+    (
+        "unknown-guess",
+        DI3,
+        _set("solver", "initial_guess", "random"),
+        [],
+        "solver.initial_guess",
+        "must be one of",
+    ),
     ("bad-dim", DI3, _set("problem", "dim", 4), [], "problem.dim", "must be one of 2, 3"),
     ("quadrotor-2d", QUAD, _set("problem", "dim", 2), [], "problem.dim", "quadrotors fly in 3-D"),
-    ("attitude-error-point-mass", DI3, _set("problem", "attitude_error", True), [],
-     "problem.attitude_error", "only quadrotor"),
-    ("goal-length", DI3, _set("formation", "load_goal", [10.0, 0.0]), [], "formation.load_goal",
-     "must have 3 entries"),
-    ("agent-mass-count", DI3, _set("agent", "mass", [1.0, 1.0]), [], "agent.mass",
-     "must be one number or 3"),
-    ("cable-length-count", DI3, _set("formation", "cable_length", [1.63, 1.63]), [],
-     "formation.cable_length", "must be one number or 3"),
+    (
+        "attitude-error-point-mass",
+        DI3,
+        _set("problem", "attitude_error", True),
+        [],
+        "problem.attitude_error",
+        "only quadrotor",
+    ),
+    (
+        "goal-length",
+        DI3,
+        _set("formation", "load_goal", [10.0, 0.0]),
+        [],
+        "formation.load_goal",
+        "must have 3 entries",
+    ),
+    (
+        "agent-mass-count",
+        DI3,
+        _set("agent", "mass", [1.0, 1.0]),
+        [],
+        "agent.mass",
+        "must be one number or 3",
+    ),
+    (
+        "cable-length-count",
+        DI3,
+        _set("formation", "cable_length", [1.63, 1.63]),
+        [],
+        "formation.cable_length",
+        "must be one number or 3",
+    ),
     # impossible formations
-    ("radius-exceeds-cable", DI3, _set("formation", "cable_length", 0.5), [],
-     "formation.cable_length", "must exceed the formation radius"),
-    ("radius-equals-cable", DI3,
-     _sets(_set("formation", "radius", 1.0), _set("formation", "cable_length", 1.0)), [],
-     "formation.cable_length", "must exceed the formation radius"),
-    ("cable-disagrees", DI3, _set("formation", "cable_length", 2.0), [],
-     "formation.cable_length", "disagrees with radius"),
-    ("cable-list-disagrees", DI3,
-     _set("formation", "cable_length", [1.632993161855452, 1.632993161855452, 1.7]), [],
-     "formation.cable_length", "(agent 2) disagrees"),
-    ("cable-2d-disagrees", DI2, _set("formation", "cable_length", 1.2), [],
-     "formation.cable_length", "disagrees"),
-    ("quadrotors-too-close", QUAD, _set("formation", "radius", 0.2), [], "formation.radius",
-     "closer than the minimum separation 0.55 m"),
-    ("many-quadrotors-too-close", QUAD, _set("problem", "num_agents", 12), [],
-     "formation.radius", "closer than the minimum separation"),
-    ("min-separation-key", DI3, _set("formation", "min_separation", 5.0), [],
-     "formation.radius", "closer than the minimum separation 5 m"),
-    ("negative-min-separation", DI3, _set("formation", "min_separation", -1.0), [],
-     "formation.min_separation", "must be >= 0"),
+    (
+        "radius-exceeds-cable",
+        DI3,
+        _set("formation", "cable_length", 0.5),
+        [],
+        "formation.cable_length",
+        "must exceed the formation radius",
+    ),
+    (
+        "radius-equals-cable",
+        DI3,
+        _sets(_set("formation", "radius", 1.0), _set("formation", "cable_length", 1.0)),
+        [],
+        "formation.cable_length",
+        "must exceed the formation radius",
+    ),
+    (
+        "cable-disagrees",
+        DI3,
+        _set("formation", "cable_length", 2.0),
+        [],
+        "formation.cable_length",
+        "disagrees with radius",
+    ),
+    (
+        "cable-list-disagrees",
+        DI3,
+        _set("formation", "cable_length", [1.632993161855452, 1.632993161855452, 1.7]),
+        [],
+        "formation.cable_length",
+        "(agent 2) disagrees",
+    ),
+    (
+        "cable-2d-disagrees",
+        DI2,
+        _set("formation", "cable_length", 1.2),
+        [],
+        "formation.cable_length",
+        "disagrees",
+    ),
+    (
+        "quadrotors-too-close",
+        QUAD,
+        _set("formation", "radius", 0.2),
+        [],
+        "formation.radius",
+        "closer than the minimum separation 0.55 m",
+    ),
+    (
+        "many-quadrotors-too-close",
+        QUAD,
+        _set("problem", "num_agents", 12),
+        [],
+        "formation.radius",
+        "closer than the minimum separation",
+    ),
+    (
+        "min-separation-key",
+        DI3,
+        _set("formation", "min_separation", 5.0),
+        [],
+        "formation.radius",
+        "closer than the minimum separation 5 m",
+    ),
+    (
+        "negative-min-separation",
+        DI3,
+        _set("formation", "min_separation", -1.0),
+        [],
+        "formation.min_separation",
+        "must be >= 0",
+    ),
     # weights of the wrong length (nx, nu per body)
-    ("load-Q-length", DI3, _set("load", "Q", [1.0] * 5), [], "load.Q",
-     "6 entries (the load's state width)"),
-    ("load-R-length-force", DI3, _set("load", "R", [1.0] * 3), [], "load.R",
-     "9 entries (the load's control width)"),
-    ("load-R-length-tension", DI3,
-     _sets(_set("problem", "cable_model", "tension"), _set("load", "R", [1.0] * 9)), [],
-     "load.R", "3 entries"),
+    (
+        "load-Q-length",
+        DI3,
+        _set("load", "Q", [1.0] * 5),
+        [],
+        "load.Q",
+        "6 entries (the load's state width)",
+    ),
+    (
+        "load-R-length-force",
+        DI3,
+        _set("load", "R", [1.0] * 3),
+        [],
+        "load.R",
+        "9 entries (the load's control width)",
+    ),
+    (
+        "load-R-length-tension",
+        DI3,
+        _sets(_set("problem", "cable_model", "tension"), _set("load", "R", [1.0] * 9)),
+        [],
+        "load.R",
+        "3 entries",
+    ),
     ("agent-Qf-length-di", DI3, _set("agent", "Qf", [1.0] * 4), [], "agent.Qf", "6 entries"),
     ("agent-R-length-di", DI3, _set("agent", "R", [1.0] * 4), [], "agent.R", "6 entries"),
-    ("agent-R-length-di-tension", DI3,
-     _sets(_set("problem", "cable_model", "tension"), _set("agent", "R", [1.0] * 6)), [],
-     "agent.R", "4 entries"),
+    (
+        "agent-R-length-di-tension",
+        DI3,
+        _sets(_set("problem", "cable_model", "tension"), _set("agent", "R", [1.0] * 6)),
+        [],
+        "agent.R",
+        "4 entries",
+    ),
     ("agent-Q-length-quad", QUAD, _set("agent", "Q", [1.0] * 12), [], "agent.Q", "13 entries"),
-    ("agent-Q-length-quad-attitude", QUAD,
-     _sets(_set("problem", "attitude_error", True), _set("agent", "Q", [1.0] * 13)), [],
-     "agent.Q", "12 entries"),
+    (
+        "agent-Q-length-quad-attitude",
+        QUAD,
+        _sets(_set("problem", "attitude_error", True), _set("agent", "Q", [1.0] * 13)),
+        [],
+        "agent.Q",
+        "12 entries",
+    ),
     ("agent-R-length-quad", QUAD, _set("agent", "R", [1.0] * 4), [], "agent.R", "7 entries"),
-    ("agent-R-length-quad-tension", QUAD,
-     _sets(_set("problem", "cable_model", "tension"), _set("agent", "R", [1.0] * 7)), [],
-     "agent.R", "5 entries"),
+    (
+        "agent-R-length-quad-tension",
+        QUAD,
+        _sets(_set("problem", "cable_model", "tension"), _set("agent", "R", [1.0] * 7)),
+        [],
+        "agent.R",
+        "5 entries",
+    ),
     # TOML syntax
     ("toml-syntax", DI3, _text("[problem\nagent = 1\n"), [], "TOML syntax error", ""),
-    ("toml-duplicate-key", DI3, _text("[problem]\nknots = 5\nknots = 6\n"), [],
-     "TOML syntax error", ""),
-    ("toml-bare-string", DI3, _text("[problem]\nagent = quadrotor\n"), [], "TOML syntax error",
-     ""),
+    (
+        "toml-duplicate-key",
+        DI3,
+        _text("[problem]\nknots = 5\nknots = 6\n"),
+        [],
+        "TOML syntax error",
+        "",
+    ),
+    ("toml-bare-string", DI3, _text("[problem]\nagent = quadrotor\n"), [], "TOML syntax error", ""),
     # --set overrides
-    ("set-bad-syntax", DI3, None, ["problem.knots=[1,"], "--set problem.knots=[1,",
-     "not valid TOML"),
-    ("set-bad-number", DI3, None, ["problem.horizon=1e"], "--set problem.horizon=1e",
-     "not valid TOML"),
-    ("set-no-equals", DI3, None, ["problem.knots"], "--set problem.knots",
-     "expected section.key=value"),
+    (
+        "set-bad-syntax",
+        DI3,
+        None,
+        ["problem.knots=[1,"],
+        "--set problem.knots=[1,",
+        "not valid TOML",
+    ),
+    (
+        "set-bad-number",
+        DI3,
+        None,
+        ["problem.horizon=1e"],
+        "--set problem.horizon=1e",
+        "not valid TOML",
+    ),
+    (
+        "set-no-equals",
+        DI3,
+        None,
+        ["problem.knots"],
+        "--set problem.knots",
+        "expected section.key=value",
+    ),
     ("set-no-section", DI3, None, ["knots=5"], "--set knots=5", "expected section.key=value"),
-    ("set-empty-key", DI3, None, ["problem.=5"], "--set problem.=5",
-     "expected section.key=value"),
+    ("set-empty-key", DI3, None, ["problem.=5"], "--set problem.=5", "expected section.key=value"),
     ("set-no-value", DI3, None, ["problem.knots="], "--set problem.knots=", "missing value"),
     ("set-unknown-key", DI3, None, ["solver.bogus=1"], "solver.bogus", "unknown key"),
     ("set-unknown-section", DI3, None, ["bogus.knots=1"], "[bogus]", "unknown section"),
-    ("set-wrong-type", DI3, None, ["problem.knots=five"], "problem.knots",
-     "must be an integer"),
+    ("set-wrong-type", DI3, None, ["problem.knots=five"], "problem.knots", "must be an integer"),
     ("set-nan", DI3, None, ["agent.mass=nan"], "agent.mass", "must be a finite number"),
     ("set-zero-mass", DI3, None, ["agent.mass=0"], "agent.mass", "must be > 0"),
 ]
@@ -298,9 +597,16 @@ def test_shipped_configs_load():
 
 
 def test_overrides_apply_and_bare_words_are_strings():
-    c = load_config(DI3, ["problem.knots=5", "solver.method=admm-parallel",
-                          "problem.integrator=rk4", "load.Q=[1, 2, 3, 4, 5, 6]",
-                          "problem.terminal_goal=true"])
+    c = load_config(
+        DI3,
+        [
+            "problem.knots=5",
+            "solver.method=admm-parallel",
+            "problem.integrator=rk4",
+            "load.Q=[1, 2, 3, 4, 5, 6]",
+            "problem.terminal_goal=true",
+        ],
+    )
     assert c.problem["knots"] == 5 and c.solver["method"] == "admm-parallel"
     assert c.problem["integrator"] == "rk4" and c.load["Q"] == [1.0, 2, 3, 4, 5, 6]
     assert c.problem["terminal_goal"] is True
@@ -321,8 +627,9 @@ def test_replace_round_trip():
 
 
 def test_explicit_consistent_cable_length_and_min_separation():
-    c = load_config(DI3, ["formation.cable_length=1.632993161855452",
-                          "formation.min_separation=1.0"])
+    c = load_config(
+        DI3, ["formation.cable_length=1.632993161855452", "formation.min_separation=1.0"]
+    )
     assert c.formation["cable_length"] == pytest.approx(1.632993161855452)
     # point masses may sit close together (the default minimum separation is 0)
     c = load_config(DI3, ["formation.radius=0.01"])
@@ -367,8 +674,11 @@ def test_compile_watch_sees_a_compile():
 def test_validation_is_fast_and_compiles_nothing(tmp_path):
     import time
 
-    paths = [write_case(tmp_path / case[0], case[1], case[2]) for case in BAD_INPUTS
-             if (tmp_path / case[0]).mkdir() is None]
+    paths = [
+        write_case(tmp_path / case[0], case[1], case[2])
+        for case in BAD_INPUTS
+        if (tmp_path / case[0]).mkdir() is None
+    ]
     t0 = time.perf_counter()
     with CompileWatch() as w:
         for case, path in zip(BAD_INPUTS, paths):
@@ -391,12 +701,18 @@ def valid_raw(draw):
     b = draw(st.integers(1, 6))
     model = draw(st.sampled_from(C.CABLE_MODELS))
     attitude = agent == "quadrotor" and draw(st.booleans())
-    problem = dict(agent=agent, dim=dim, num_agents=b, cable_model=model,
-                   integrator=draw(st.sampled_from(C.INTEGRATORS)),
-                   horizon=draw(st.floats(0.01, 100, **finite)),
-                   knots=draw(st.integers(2, 60)), attitude_error=attitude,
-                   terminal_goal=draw(st.booleans()),
-                   dtype=draw(st.sampled_from(("float64", "float32"))))
+    problem = dict(
+        agent=agent,
+        dim=dim,
+        num_agents=b,
+        cable_model=model,
+        integrator=draw(st.sampled_from(C.INTEGRATORS)),
+        horizon=draw(st.floats(0.01, 100, **finite)),
+        knots=draw(st.integers(2, 60)),
+        attitude_error=attitude,
+        terminal_goal=draw(st.booleans()),
+        dtype=draw(st.sampled_from(("float64", "float32"))),
+    )
     height = draw(st.floats(0.05, 5, **finite))
     if agent == "quadrotor" and b > 1:
         least = C.QUADROTOR_BODY_RADIUS / math.sin(math.pi / b) + 1e-6
@@ -407,8 +723,9 @@ def valid_raw(draw):
     formation = dict(radius=radius, height=height, azimuth_offset=azimuth)
     if dim == 3 and draw(st.booleans()):
         formation["cable_length"] = math.hypot(radius, height)
-    formation["load_goal"] = draw(st.lists(st.floats(-50, 50, **finite), min_size=dim,
-                                           max_size=dim))
+    formation["load_goal"] = draw(
+        st.lists(st.floats(-50, 50, **finite), min_size=dim, max_size=dim)
+    )
     sizes = C.body_sizes(problem)
 
     def weight(n):
@@ -420,15 +737,21 @@ def valid_raw(draw):
     neA = nxA - 1 if attitude else nxA
     pos = st.floats(1e-3, 100, **finite)
     load = dict(mass=draw(pos), Q=weight(nxL), R=weight(nuL), Qf=weight(nxL))
-    agent_sec = dict(mass=draw(st.one_of(pos, st.lists(pos, min_size=b, max_size=b))),
-                     Q=weight(neA), R=weight(nuA), Qf=weight(neA))
+    agent_sec = dict(
+        mass=draw(st.one_of(pos, st.lists(pos, min_size=b, max_size=b))),
+        Q=weight(neA),
+        R=weight(nuA),
+        Qf=weight(neA),
+    )
     if agent == "quadrotor":
         agent_sec["inertia"] = draw(st.lists(pos, min_size=3, max_size=3))
-    solver = dict(method=draw(st.sampled_from(C.METHODS)),
-                  max_outer_iterations=draw(st.integers(1, 100)),
-                  penalty_initial=draw(st.floats(1e-8, 1e8, **finite)),
-                  initial_guess=draw(st.sampled_from(C.GUESSES)),
-                  seed=draw(st.integers(0, 2**31)))
+    solver = dict(
+        method=draw(st.sampled_from(C.METHODS)),
+        max_outer_iterations=draw(st.integers(1, 100)),
+        penalty_initial=draw(st.floats(1e-8, 1e8, **finite)),
+        initial_guess=draw(st.sampled_from(C.GUESSES)),
+        seed=draw(st.integers(0, 2**31)),
+    )
     return dict(problem=problem, formation=formation, load=load, agent=agent_sec, solver=solver)
 
 
@@ -439,8 +762,11 @@ def test_random_valid_configs_load(raw):
     for section, keys in raw.items():
         for key, value in keys.items():
             got = getattr(c, section)[key]
-            assert got == (float(value) if isinstance(value, int) and
-                           SCHEMA[section][key].kind == "float" else value)
+            assert got == (
+                float(value)
+                if isinstance(value, int) and SCHEMA[section][key].kind == "float"
+                else value
+            )
     assert c.dt > 0
     assert from_dict(c.to_dict()) == dataclass_replace_source(c)
 
@@ -474,23 +800,40 @@ def _mutations(raw):
         ("agent mass inf", lambda r: r["agent"].update(mass=math.inf)),
         ("agent mass count", lambda r: r["agent"].update(mass=[1.0] * (b + 1))),
         ("load Q length", lambda r: r["load"].update(Q=[1.0] * (2 * p["dim"] + 1))),
-        ("agent R length", lambda r: r["agent"].update(
-            R=[1.0] * (C.body_sizes(p)["agent"][1] + 1))),
+        (
+            "agent R length",
+            lambda r: r["agent"].update(R=[1.0] * (C.body_sizes(p)["agent"][1] + 1)),
+        ),
         ("goal length", lambda r: r["formation"].update(load_goal=[0.0] * (p["dim"] + 1))),
         ("goal nan", lambda r: r["formation"].update(load_goal=[math.nan] * p["dim"])),
-        ("cable too short", lambda r: r["formation"].update(
-            cable_length=r["formation"]["radius"] * 0.5 + 1e-9)),
+        (
+            "cable too short",
+            lambda r: r["formation"].update(cable_length=r["formation"]["radius"] * 0.5 + 1e-9),
+        ),
         ("height 0", lambda r: r["formation"].update(height=0.0)),
         ("weight negative", lambda r: r["agent"].update(Q=-1.0)),
         ("bool as int", lambda r: r["problem"].update(terminal_goal=0)),
         ("section not a table", lambda r: r.update(solver=[1, 2])),
     ]
     if p["dim"] == 3:
-        out.append(("cable disagrees", lambda r: r["formation"].update(
-            cable_length=math.hypot(r["formation"]["radius"], r["formation"]["height"]) * 1.1)))
+        out.append(
+            (
+                "cable disagrees",
+                lambda r: r["formation"].update(
+                    cable_length=math.hypot(r["formation"]["radius"], r["formation"]["height"])
+                    * 1.1
+                ),
+            )
+        )
     if b > 1:
-        out.append(("too close", lambda r: r["formation"].update(
-            min_separation=1e3, radius=min(r["formation"]["radius"], 10.0))))
+        out.append(
+            (
+                "too close",
+                lambda r: r["formation"].update(
+                    min_separation=1e3, radius=min(r["formation"]["radius"], 10.0)
+                ),
+            )
+        )
     if p["agent"] == "quadrotor":
         out.append(("inertia 0", lambda r: r["agent"].update(inertia=[0.0, 1.0, 1.0])))
         out.append(("quadrotor 2-D", lambda r: r["problem"].update(dim=2)))
@@ -510,11 +853,16 @@ def test_random_malformed_configs_raise(raw, data):
 
 
 # arbitrary junk: the loader raises ConfigError or loads, never anything else
-scalars = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(),
-                    st.text(max_size=8), st.binary(max_size=4))
-junk = st.recursive(scalars, lambda kids: st.one_of(
-    st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=6), kids, max_size=4)),
-    max_leaves=12)
+scalars = st.one_of(
+    st.none(), st.booleans(), st.integers(), st.floats(), st.text(max_size=8), st.binary(max_size=4)
+)
+junk = st.recursive(
+    scalars,
+    lambda kids: st.one_of(
+        st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=6), kids, max_size=4)
+    ),
+    max_leaves=12,
+)
 section_names = st.sampled_from(list(SCHEMA) + ["bogus"])
 
 
@@ -523,8 +871,9 @@ def junk_raw(draw):
     raw = {}
     for section in draw(st.lists(section_names, max_size=4, unique=True)):
         keys = list(SCHEMA.get(section, {})) + ["bogus"]
-        raw[section] = {k: draw(junk) for k in draw(st.lists(st.sampled_from(keys),
-                                                             max_size=4, unique=True))}
+        raw[section] = {
+            k: draw(junk) for k in draw(st.lists(st.sampled_from(keys), max_size=4, unique=True))
+        }
     if draw(st.booleans()):
         raw.setdefault("problem", {}).update(agent="double_integrator", dim=3, num_agents=3)
     return raw
@@ -553,6 +902,6 @@ def test_override_parser_never_crashes(text):
 
 
 def test_builtin_default_is_the_shipped_3quad_config():
-    from jaxadmm.config import builtin_path
+    from jaxadmm.app.config import builtin_path
 
     assert builtin_path().read_text() == (ROOT / "configs" / "r19_3quad.toml").read_text()

@@ -4,7 +4,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -93,8 +92,12 @@ def test_bench_quick():
 
     rows = bench.main(["--quick"])
     methods = [r["method"] for r in rows]
-    assert methods[-5:-1] == ["jaxadmm joint (loop)", "jaxadmm admm (loop)",
-                              "jaxadmm admm (batch 2, chunks)", "jaxadmm admm (batch 2, refill)"]
+    assert methods[-5:-1] == [
+        "jaxadmm joint (loop)",
+        "jaxadmm admm (loop)",
+        "jaxadmm admm (batch 2, chunks)",
+        "jaxadmm admm (batch 2, refill)",
+    ]
     assert methods[-1].startswith("jaxadmm admm (batch 2, loop ×")
     assert all(r["problems_per_s"] > 0 for r in rows)
     assert 0 < rows[-2]["lane_utilisation"] <= 1 and rows[-1]["lane_utilisation"] == 1

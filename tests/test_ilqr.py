@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxadmm import costs, ilqr
-from jaxadmm.body_problem import BodyProblem, body_data
+from jaxadmm.core import costs, ilqr
+from jaxadmm.core.status import Status
 from jaxadmm.models import Quadrotor, quadrotor_params
-from jaxadmm.status import Status
+from jaxadmm.models.body_problem import BodyProblem, body_data
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,9 +30,15 @@ class LinearProblem:
 
 def lq_data(rng, nx=4, nu=2, N=12):
     A = np.eye(nx) + 0.1 * rng.normal(size=(nx, nx))
-    return dict(A=A, B=rng.normal(size=(nx, nu)), c=0.1 * rng.normal(size=nx),
-                Sq=np.diag(rng.uniform(0.5, 1.5, nx)), Sr=np.diag(rng.uniform(0.2, 1.0, nu)),
-                Sf=3.0 * np.eye(nx), xr=rng.normal(size=(N, nx))), N
+    return dict(
+        A=A,
+        B=rng.normal(size=(nx, nu)),
+        c=0.1 * rng.normal(size=nx),
+        Sq=np.diag(rng.uniform(0.5, 1.5, nx)),
+        Sr=np.diag(rng.uniform(0.2, 1.0, nu)),
+        Sf=3.0 * np.eye(nx),
+        xr=rng.normal(size=(N, nx)),
+    ), N
 
 
 def least_squares_reference(d, x0, N):
@@ -44,14 +50,14 @@ def least_squares_reference(d, x0, N):
     F, G, h = [np.eye(nx)], [np.zeros((nx, n))], [np.zeros(nx)]
     for k in range(N - 1):
         Gk = A @ G[-1]
-        Gk[:, k * nu:(k + 1) * nu] += B
+        Gk[:, k * nu : (k + 1) * nu] += B
         F.append(A @ F[-1]), G.append(Gk), h.append(A @ h[-1] + c)
     rows, rhs = [], []
     for k in range(N - 1):
         rows.append(d["Sq"] @ G[k])
         rhs.append(-d["Sq"] @ (F[k] @ x0 + h[k] - d["xr"][k]))
         E = np.zeros((nu, n))
-        E[:, k * nu:(k + 1) * nu] = d["Sr"]
+        E[:, k * nu : (k + 1) * nu] = d["Sr"]
         rows.append(E), rhs.append(np.zeros(nu))
     rows.append(d["Sf"] @ G[-1])
     rhs.append(-d["Sf"] @ (F[-1] @ x0 + h[-1] - d["xr"][-1]))
@@ -71,7 +77,7 @@ def test_lq_problem_is_solved_exactly_in_one_iteration():
     np.testing.assert_allclose(one.X, X_ref, atol=1e-10)
     full = ilqr.solve(LinearProblem(), data, jnp.asarray(x0), U0, max_iterations=10)
     assert int(full.status) == Status.CONVERGED
-    assert int(full.iterations) == 2            # one Newton step, then a check that stops
+    assert int(full.iterations) == 2  # one Newton step, then a check that stops
     np.testing.assert_allclose(full.U, U_ref, atol=1e-10)
 
 
@@ -91,7 +97,7 @@ def test_quadrotor_flies_10m_to_hover(N):
     sol = ilqr.solve(prob, data, x0, U0, ilqr.Settings(cost_tolerance=1e-8), max_iterations=200)
     assert int(sol.status) == Status.CONVERGED
     assert float(jnp.max(jnp.abs(sol.X[-1, :3] - xg[:3]))) < 1e-2
-    assert float(jnp.max(jnp.abs(sol.X[-1, 7:]))) < 1e-2          # at rest
+    assert float(jnp.max(jnp.abs(sol.X[-1, 7:]))) < 1e-2  # at rest
     np.testing.assert_allclose(jnp.linalg.norm(sol.X[:, 3:7], axis=1), 1.0, atol=1e-12)
     # the gradient of the cost through the rollout vanishes at the solution
     J = lambda U: ilqr.objective(prob, data, ilqr.rollout(prob, data, x0, U), U)
@@ -101,14 +107,19 @@ def test_quadrotor_flies_10m_to_hover(N):
 
 def test_vmapped_agents_equal_separate_solves():
     masses, goals = [0.4, 0.5, 0.65, 0.8], [8.0, 10.0, 6.0, 12.0]
-    inertias = [(0.002, 0.0023, 0.004), (0.0023, 0.0023, 0.004), (0.003, 0.0025, 0.005),
-                (0.0023, 0.002, 0.0035)]
+    inertias = [
+        (0.002, 0.0023, 0.004),
+        (0.0023, 0.0023, 0.004),
+        (0.003, 0.0025, 0.005),
+        (0.0023, 0.002, 0.0035),
+    ]
     problems = [quad_problem(15, m, J, g) for m, J, g in zip(masses, inertias, goals)]
     prob = problems[0][0]
     stack = lambda i: jax.tree.map(lambda *a: jnp.stack(a), *[p[i] for p in problems])
     settings = ilqr.Settings(cost_tolerance=1e-8)
     batched = jax.vmap(lambda d, x0, U0: ilqr.solve(prob, d, x0, U0, settings, 100))(
-        stack(1), stack(2), stack(3))
+        stack(1), stack(2), stack(3)
+    )
     for i, (_, d, x0, U0, _) in enumerate(problems):
         single = ilqr.solve(prob, d, x0, U0, settings, 100)
         np.testing.assert_allclose(batched.X[i], single.X, rtol=0, atol=1e-10)
@@ -130,6 +141,12 @@ def test_new_values_do_not_recompile():
 
 def test_nonfinite_start_is_reported():
     prob, data, x0, U0, _ = quad_problem(15)
-    sol = ilqr.solve(prob, data, x0, U0.at[3, 0].set(jnp.nan), ilqr.Settings(cost_tolerance=1e-8),
-                     max_iterations=200)
+    sol = ilqr.solve(
+        prob,
+        data,
+        x0,
+        U0.at[3, 0].set(jnp.nan),
+        ilqr.Settings(cost_tolerance=1e-8),
+        max_iterations=200,
+    )
     assert int(sol.status) == Status.NONFINITE

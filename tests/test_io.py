@@ -17,7 +17,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from jaxadmm import io
+from jaxadmm.app import results as io
 
 IO_PY = pathlib.Path(io.__file__)
 
@@ -25,16 +25,31 @@ IO_PY = pathlib.Path(io.__file__)
 def fake_solution(N=5, b=3, d=3, value=0.0, status="iteration cap"):
     """An object with what `io.save` reads from a `solver.Solution`."""
     nx, nu = 2 * d, 2 * d
-    h = {"max_violation": np.array([1.0, 0.5]), "cost": np.array([3.0, 2.0]),
-         "penalty": np.array([1.0, 2.0])}
-    summary = {"status": status, "converged": status == "converged", "cost": float("nan"),
-               "max_violation": float("inf"), "outer_iterations": 2, "model": {"dim": d},
-               "load_start": [0.0] * d, "nested": {"x": np.float64(value), "a": np.arange(2)}}
+    h = {
+        "max_violation": np.array([1.0, 0.5]),
+        "cost": np.array([3.0, 2.0]),
+        "penalty": np.array([1.0, 2.0]),
+    }
+    summary = {
+        "status": status,
+        "converged": status == "converged",
+        "cost": float("nan"),
+        "max_violation": float("inf"),
+        "outer_iterations": 2,
+        "model": {"dim": d},
+        "load_start": [0.0] * d,
+        "nested": {"x": np.float64(value), "a": np.arange(2)},
+    }
     return types.SimpleNamespace(
-        t=np.arange(N) * 0.25, load_states=np.full((N, 2 * d), value),
-        load_controls=np.full((N - 1, b * d), value), agent_states=np.full((b, N, nx), value),
-        agent_controls=np.full((b, N - 1, nu), value), history=h, iterates=None,
-        summary=lambda: summary)
+        t=np.arange(N) * 0.25,
+        load_states=np.full((N, 2 * d), value),
+        load_controls=np.full((N - 1, b * d), value),
+        agent_states=np.full((b, N, nx), value),
+        agent_controls=np.full((b, N - 1, nu), value),
+        history=h,
+        iterates=None,
+        summary=lambda: summary,
+    )
 
 
 def hidden_temps(directory: pathlib.Path):
@@ -51,8 +66,10 @@ def test_save_and_load_round_trip(tmp_path):
     # non-finite numbers become null: the file is strict JSON
     assert summary["cost"] is None and summary["max_violation"] is None
     assert summary["nested"] == {"x": 1.5, "a": [0, 1]}
-    json.loads((run / "summary.json").read_text(),
-               parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+    json.loads(
+        (run / "summary.json").read_text(),
+        parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"),
+    )
     assert hidden_temps(run) == []
 
 
@@ -84,6 +101,7 @@ def test_check_writable_creates_nothing(tmp_path, monkeypatch):
 
 # --- interrupted writes -----------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("exc", [RuntimeError("disk on fire"), KeyboardInterrupt()])
 def test_failed_npz_write_keeps_old_files(tmp_path, monkeypatch, exc):
     run = tmp_path / "run"
@@ -105,7 +123,7 @@ def test_failed_npz_write_keeps_old_files(tmp_path, monkeypatch, exc):
 
 def test_failed_figure_write_keeps_old_pair(tmp_path, monkeypatch):
     """The slow part (figures) runs while the new files are only staged."""
-    import jaxadmm.plots
+    import jaxadmm.app.plots
 
     run = tmp_path / "run"
     io.save(fake_solution(value=1.0), run, figures=False)
@@ -114,7 +132,7 @@ def test_failed_figure_write_keeps_old_pair(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(jaxadmm.plots, "save_figures", boom)
+    monkeypatch.setattr(jaxadmm.app.plots, "save_figures", boom)
     with pytest.raises(KeyboardInterrupt):
         io.save(fake_solution(value=2.0), run, force=True, figures=True)
     assert {p.name: p.read_bytes() for p in run.iterdir()} == old
@@ -177,8 +195,11 @@ def test_sigkill_during_large_atomic_write(tmp_path):
     run = tmp_path / "run"
     io.save(fake_solution(value=1.0), run, figures=False)
     old = (run / "result.npz").read_bytes()
-    p = subprocess.Popen([sys.executable, "-c", KILL_CHILD, str(IO_PY),
-                          str(run / "result.npz"), "64"], stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", KILL_CHILD, str(IO_PY), str(run / "result.npz"), "64"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert p.stdout.readline().strip() == "WRITING"
         temps = hidden_temps(run)
@@ -196,14 +217,17 @@ def test_sigkill_during_large_atomic_write(tmp_path):
     # the only leftover is the hidden temporary file, never something named result.npz
     leftovers = sorted(p.name for p in run.iterdir())
     assert [n for n in leftovers if n.startswith("result.npz")] == ["result.npz"]
-    assert all(n in ("result.npz", "summary.json") or (n.startswith(".result.npz.") and
-                                                        n.endswith(".tmp")) for n in leftovers)
+    assert all(
+        n in ("result.npz", "summary.json") or (n.startswith(".result.npz.") and n.endswith(".tmp"))
+        for n in leftovers
+    )
     # and a later overwrite works regardless
     io.save(fake_solution(value=3.0), run, force=True, figures=False)
     assert float(io.load_result(run)[0]["load_states"][0, 0]) == 3.0
 
 
 # --- reading back: missing, truncated, foreign ---------------------------------------------------
+
 
 @pytest.fixture
 def good_run(tmp_path):
@@ -283,8 +307,11 @@ READ_CASES = [
     ("no-dir", lambda run: __import__("shutil").rmtree(run), "not a run directory"),
     ("no-npz", lambda run: (run / "result.npz").unlink(), "result.npz: missing"),
     ("no-summary", lambda run: (run / "summary.json").unlink(), "summary.json: missing"),
-    ("npz-is-dir", lambda run: ((run / "result.npz").unlink(), (run / "result.npz").mkdir()),
-     "result.npz: missing"),
+    (
+        "npz-is-dir",
+        lambda run: ((run / "result.npz").unlink(), (run / "result.npz").mkdir()),
+        "result.npz: missing",
+    ),
     ("empty-npz", lambda run: (run / "result.npz").write_bytes(b""), "not a readable"),
     ("truncated-npz", _truncate, "not a readable"),
     ("npy-not-npz", _npy, "a single array"),

@@ -4,12 +4,13 @@ iteration through the progress hook; a solve without it has no host callback at 
 import threading
 
 import numpy as np
+from conftest import CONFIGS
 
 import jaxadmm
-from jaxadmm import admm, solver
-from jaxadmm import team as tm
+from jaxadmm.app import build
+from jaxadmm.app import solve as solver
+from jaxadmm.team import admm
 from jaxadmm.viewer import LiveView
-from conftest import CONFIGS
 
 SMALL = ["problem.knots=5", "solver.max_outer_iterations=4"]
 
@@ -40,7 +41,7 @@ def test_progress_hook_feeds_the_live_view_every_outer_iteration():
 
 def test_a_plain_solve_compiles_no_host_callback():
     config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", SMALL)
-    team, data, guess = tm.from_config(config)
+    team, data, guess = build.from_config(config)
     args = (team, data, guess.UL, guess.UA, solver.admm_settings(config))
     plain = admm.solve.lower(*args, **solver.admm_static(config, "admm")).as_text()
     live = admm.solve.lower(*args, **solver.admm_static(config, "admm", progress=True)).as_text()

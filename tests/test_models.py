@@ -6,9 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxadmm import integrators
-from jaxadmm.models import (Quadrotor, double_integrator, load, point_mass_params,
-                            quadrotor_params)
+from jaxadmm.core import integrators
+from jaxadmm.models import Quadrotor, double_integrator, load, point_mass_params, quadrotor_params
 
 
 def central_jacobian(f, z, h=1e-6):
@@ -41,7 +40,7 @@ CASES = {
 def sample(body, rng):
     x = random_quad_state(rng) if isinstance(body, Quadrotor) else rng.normal(size=body.nx)
     u = rng.normal(size=body.nu) + 1.0
-    w = rng.normal(size=body.nw) + 3.0   # other cable ends, away from the body
+    w = rng.normal(size=body.nw) + 3.0  # other cable ends, away from the body
     return x, u, w
 
 
@@ -51,25 +50,29 @@ def test_continuous_jacobians_match_finite_differences(name):
     p = params()
     x, u, w = sample(body, np.random.default_rng(0))
     nx, nu = body.nx, body.nu
-    f = lambda z: body.continuous(p, z[:nx], z[nx:nx + nu], z[nx + nu:])
+    f = lambda z: body.continuous(p, z[:nx], z[nx : nx + nu], z[nx + nu :])
     z = np.concatenate([x, u, w])
-    np.testing.assert_allclose(jax.jacfwd(f)(jnp.asarray(z)), central_jacobian(f, z),
-                               rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        jax.jacfwd(f)(jnp.asarray(z)), central_jacobian(f, z), rtol=1e-6, atol=1e-6
+    )
 
 
 @pytest.mark.parametrize("method", integrators.INTEGRATORS)
-@pytest.mark.parametrize("name", ["quadrotor-force", "quadrotor-tension", "di3-tension",
-                                  "load3-force"])
+@pytest.mark.parametrize(
+    "name", ["quadrotor-force", "quadrotor-tension", "di3-tension", "load3-force"]
+)
 def test_discrete_step_jacobians_match_finite_differences(name, method):
     body, params = CASES[name]
     p = params()
     x, u, w = sample(body, np.random.default_rng(1))
     nx, nu = body.nx, body.nu
-    f = lambda z: integrators.discrete_step(body, method, p, z[:nx], z[nx:nx + nu], z[nx + nu:],
-                                            0.05)
+    f = lambda z: integrators.discrete_step(
+        body, method, p, z[:nx], z[nx : nx + nu], z[nx + nu :], 0.05
+    )
     z = np.concatenate([x, u, w])
-    np.testing.assert_allclose(jax.jacfwd(f)(jnp.asarray(z)), central_jacobian(f, z),
-                               rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(
+        jax.jacfwd(f)(jnp.asarray(z)), central_jacobian(f, z), rtol=1e-6, atol=1e-7
+    )
 
 
 @pytest.mark.parametrize("method", integrators.INTEGRATORS)
@@ -101,7 +104,7 @@ def test_free_fall_and_rk4_accuracy():
 def test_semi_implicit_euler_uses_new_velocity():
     body, p = double_integrator(2), point_mass_params(2, 2.0)
     x = jnp.array([0.0, 0.0, 1.0, 0.0])
-    u = jnp.array([2.0, 19.62, 0.0, 0.0])   # 1 m/s² in x, gravity cancelled
+    u = jnp.array([2.0, 19.62, 0.0, 0.0])  # 1 m/s² in x, gravity cancelled
     xn = integrators.discrete_step(body, "semi_implicit_euler", p, x, u, jnp.zeros(0), 0.1)
     np.testing.assert_allclose(xn, [0.1 * 1.1, 0.0, 1.1, 0.0], atol=1e-14)
 
@@ -109,6 +112,6 @@ def test_semi_implicit_euler_uses_new_velocity():
 def test_tension_pulls_along_the_cable():
     body, p = double_integrator(3, "tension"), point_mass_params(3, 1.0)
     x = jnp.array([1.0, 2.0, 3.0, 0, 0, 0])
-    w = jnp.array([1.0, 2.0 + 3.0, 3.0 + 4.0])      # the other end 5 m away along (0, 3, 4)
+    w = jnp.array([1.0, 2.0 + 3.0, 3.0 + 4.0])  # the other end 5 m away along (0, 3, 4)
     u = jnp.array([0.0, 0.0, 0.0, 10.0])
     np.testing.assert_allclose(body.cable_force(p, x, u, w), [0.0, 6.0, 8.0], atol=1e-12)

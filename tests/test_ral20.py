@@ -6,11 +6,12 @@ import json
 
 import numpy as np
 import pytest
+import reference_sim
+from conftest import CONFIGS
 
 import jaxadmm
-from jaxadmm import io, verify
-from conftest import CONFIGS
-import reference_sim
+from jaxadmm.app import results as io
+from jaxadmm.app import verify
 
 SMALL_DOORWAY = ["problem.knots=26", "waypoint.knot=13"]
 
@@ -29,8 +30,16 @@ def test_small_doorway_admm_converges_and_every_constraint_holds(doorway):
     assert sol.max_violation <= 1e-4
     report = verify.check_limits(sol, tolerance=1e-4)
     assert report["ok"], report
-    expected = {"thrust_max", "thrust_min", "floor", "ceiling", "vertical_cylinders",
-                "separation", "tension", "load_goal"}
+    expected = {
+        "thrust_max",
+        "thrust_min",
+        "floor",
+        "ceiling",
+        "vertical_cylinders",
+        "separation",
+        "tension",
+        "load_goal",
+    }
     assert expected <= set(report["items"])
     np.testing.assert_allclose(sol.load_states[-1, :3], [6.0, 0.0, 0.25], atol=1e-3)
     # the team passed the door: at the door (x = 2.5..3) every quadrotor is inside the gap
@@ -52,8 +61,9 @@ def test_small_doorway_is_physically_consistent(doorway):
     assert sim["max_state_error"] < 1e-2
     assert sim["agent_state_error"] < 1e-3
     assert sim["cable_length_error"].max() < 1e-4
-    np.testing.assert_allclose(arrays["load_controls"].T, arrays["agent_controls"][:, :, 4],
-                               atol=2e-3)
+    np.testing.assert_allclose(
+        arrays["load_controls"].T, arrays["agent_controls"][:, :, 4], atol=2e-3
+    )
 
 
 @pytest.mark.parametrize("L", range(3, 16))
@@ -63,7 +73,7 @@ def test_point_to_point_config_for_every_team_size(L):
     radius, length = (1.2, 1.55) if L <= 6 else (3.0, 3.875)
     assert fm["radius"] == radius and fm["cable_length"] == length
     assert fm["height"] == pytest.approx(np.sqrt(length**2 - radius**2))
-    summary = json.loads(json.dumps(jaxadmm.solver.model_summary(config)))
+    summary = json.loads(json.dumps(jaxadmm.app.solve.model_summary(config)))
     assert summary["num_agents"] == L and summary["cable_length"] == [length] * L
 
 
@@ -71,13 +81,14 @@ def test_rounds_variant_reports_its_consistency_honestly():
     """RAL20's variant: each round's subproblems are solved to their own tolerance (the team
     constraints hold), the agents' motion since the load's solve shrinks round by round, and
     the status says converged only when that motion is within the tolerance."""
-    config = jaxadmm.load_config(CONFIGS / "ral20_p2p.toml",
-                                 ["problem.knots=26", "solver.max_rounds=4"])
+    config = jaxadmm.load_config(
+        CONFIGS / "ral20_p2p.toml", ["problem.knots=26", "solver.max_rounds=4"]
+    )
     sol = jaxadmm.solve(config, "rounds")
     h = sol.history
     assert sol.outer_iterations == h["max_violation"].size >= 2
-    assert np.all(h["primal_residual"] <= 1e-3)           # constraints of the subproblems
-    moved = h["dual_residual"]                            # agents' motion per round
+    assert np.all(h["primal_residual"] <= 1e-3)  # constraints of the subproblems
+    moved = h["dual_residual"]  # agents' motion per round
     assert np.all(np.diff(moved) < 0), moved
     assert sol.converged == (sol.max_violation <= config.solver["constraint_tolerance"])
     assert sol.max_violation == pytest.approx(max(moved[-1], h["primal_residual"][-1]))

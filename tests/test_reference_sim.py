@@ -2,10 +2,9 @@
 
 import numpy as np
 import pytest
-
 from reference_sim import (
-    G,
     INTEGRATORS,
+    G,
     double_integrator_dynamics,
     load_dynamics,
     quad_dynamics,
@@ -78,7 +77,9 @@ def test_free_fall_exact_for_higher_order(method):
     np.testing.assert_allclose(xs[:, 2], 10.0 - 0.5 * G * t**2, atol=1e-12)
     np.testing.assert_allclose(xs[:, 9], -G * t, atol=1e-12)
     x0 = np.array([0.0, 0.0, 0.0, 1.0, 2.0, 0.0])
-    xs = rollout(lambda x, u: load_dynamics(x, u, 1.0, [0, 0, -G]), x0, np.zeros((n, 3)), dt, method)
+    xs = rollout(
+        lambda x, u: load_dynamics(x, u, 1.0, [0, 0, -G]), x0, np.zeros((n, 3)), dt, method
+    )
     np.testing.assert_allclose(xs[:, 2], -0.5 * G * t**2, atol=1e-12)
     np.testing.assert_allclose(xs[:, 1], 2.0 * t, atol=1e-12)
     np.testing.assert_allclose(xs[:, 0], t, atol=1e-12)
@@ -89,8 +90,13 @@ def test_free_fall_semi_implicit_euler():
     dt, n = 0.1, 10
     k = np.arange(n + 1)
     x0 = np.array([0.0, 0.0, 0.0, 0.0])  # 2-D, gravity on the second axis
-    xs = rollout(lambda x, u: load_dynamics(x, u, 1.0, [0, -G]), x0, np.zeros((n, 2)), dt,
-                 "semi_implicit_euler")
+    xs = rollout(
+        lambda x, u: load_dynamics(x, u, 1.0, [0, -G]),
+        x0,
+        np.zeros((n, 2)),
+        dt,
+        "semi_implicit_euler",
+    )
     np.testing.assert_allclose(xs[:, 3], -G * dt * k, atol=1e-12)
     np.testing.assert_allclose(xs[:, 1], -G * dt**2 * k * (k + 1) / 2, atol=1e-12)
     np.testing.assert_allclose(xs[:, [0, 2]], 0.0)
@@ -173,8 +179,13 @@ def test_double_integrator_energy_under_constant_force(method):
     g = np.array([0, 0, -G])
     x0 = np.array([0.0, 1.0, 2.0, 0.3, -0.2, 0.1])
     f_cable = np.array([0.2, 0.1, -0.4])
-    xs = rollout(lambda x, u: double_integrator_dynamics(x, u, f_cable, m, g), x0,
-                 np.tile(F, (12, 1)), 0.1, method)
+    xs = rollout(
+        lambda x, u: double_integrator_dynamics(x, u, f_cable, m, g),
+        x0,
+        np.tile(F, (12, 1)),
+        0.1,
+        method,
+    )
     ke = 0.5 * m * np.sum(xs[:, 3:] ** 2, axis=1)
     work = (F + f_cable + m * g) @ (xs[:, :3] - x0[:3]).T
     np.testing.assert_allclose(ke - ke[0], work, atol=1e-10)
@@ -187,9 +198,22 @@ def _make_result(agent, cable_model, method, compat=False, seed=0):
     b, N, dt = 3, 8, 0.2
     d = np.sqrt(8 / 3)
     m_a, m_l = (0.5 if agent == "quadrotor" else 1.0), 1.0
-    model = dict(dim=dim, agent=agent, num_agents=b, cable_model=cable_model, integrator=method,
-                 dt=dt, N=N, agent_mass=m_a, load_mass=m_l, cable_length=[d] * b,
-                 inertia=list(J), arm_length=ARM, km=KM, report_compat=compat)
+    model = dict(
+        dim=dim,
+        agent=agent,
+        num_agents=b,
+        cable_model=cable_model,
+        integrator=method,
+        dt=dt,
+        N=N,
+        agent_mass=m_a,
+        load_mass=m_l,
+        cable_length=[d] * b,
+        inertia=list(J),
+        arm_length=ARM,
+        km=KM,
+        report_compat=compat,
+    )
     g = np.array([0, 0, -G])
     nrot = 4 if agent == "quadrotor" else dim
     ncab = dim if cable_model == "force" else 1
@@ -213,7 +237,7 @@ def _make_result(agent, cable_model, method, compat=False, seed=0):
             gam = 4.0 + rng.normal()
             if cable_model == "force":
                 fl = gam * dvec + 0.1 * rng.normal(size=3)
-                UL[k, i * 3:(i + 1) * 3] = fl
+                UL[k, i * 3 : (i + 1) * 3] = fl
                 fa = -fl
                 UA[i, k, nrot:] = fa
             else:
@@ -221,8 +245,11 @@ def _make_result(agent, cable_model, method, compat=False, seed=0):
                 UA[i, k, nrot] = gam
                 fl, fa = gam * dvec, -gam * dvec
             ftot += mask[i] * fl
-            ua = (M * G / 4 + 1.0 + 0.1 * rng.normal(size=4)) if agent == "quadrotor" else \
-                rng.normal(size=3) + 10.0
+            ua = (
+                (M * G / 4 + 1.0 + 0.1 * rng.normal(size=4))
+                if agent == "quadrotor"
+                else rng.normal(size=3) + 10.0
+            )
             UA[i, k, :nrot] = ua
             if agent == "quadrotor":
                 fx = lambda x: quad_dynamics(x, ua, fa, m_a, J, ARM, KM)
@@ -230,8 +257,9 @@ def _make_result(agent, cable_model, method, compat=False, seed=0):
                 fx = lambda x: double_integrator_dynamics(x, ua, fa, m_a, g)
             XA[i, k + 1] = step(fx, XA[i, k], dt, method)
         XL[k + 1] = step(lambda x: load_dynamics(x, ftot, m_l, gl), XL[k], dt, method)
-    res = dict(t=dt * np.arange(N), load_states=XL, load_controls=UL, agent_states=XA,
-               agent_controls=UA)
+    res = dict(
+        t=dt * np.arange(N), load_states=XL, load_controls=UL, agent_states=XA, agent_controls=UA
+    )
     return res, model
 
 
@@ -266,8 +294,10 @@ def test_resimulate_explicit_flags_override_compat():
 
 def test_quat_modes_agree_on_unit_quaternions_only():
     x, u, f_ext = _random_quad_problem(3)
-    outs = [quad_dynamics(x, u, f_ext, M, J, ARM, KM, quat_mode=m)
-            for m in ("raw", "rotation", "normalised")]
+    outs = [
+        quad_dynamics(x, u, f_ext, M, J, ARM, KM, quat_mode=m)
+        for m in ("raw", "rotation", "normalised")
+    ]
     np.testing.assert_allclose(outs[0], outs[1], atol=1e-13)
     np.testing.assert_allclose(outs[0], outs[2], atol=1e-13)
     x2 = x.copy()

@@ -5,21 +5,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import CONFIGS
 
 import jaxadmm
-from jaxadmm import team as tm
-from jaxadmm import trim
+from jaxadmm.app import build
 from jaxadmm.models import Quadrotor, double_integrator, point_mass_params, quadrotor_params
-from conftest import CONFIGS
+from jaxadmm.team import model as tm
+from jaxadmm.team import trim
 
 G = np.array([0.0, 0.0, -9.81])
 
 
 def rotation(q):
     w, x, y, z = q / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def ral20_trim(L, cable_model="tension"):
@@ -40,8 +45,9 @@ def test_forces_balance_at_hover(L):
         u, gamma, q = t.UA[i, :4], t.UA[i, 4], t.attitudes[i]
         to_load = -offsets[i] / np.linalg.norm(offsets[i])
         force = rotation(q) @ np.array([0, 0, u.sum()]) + gamma * to_load + 1.0 * G
-        torque = np.array([arm * (u[1] - u[3]), arm * (u[2] - u[0]),
-                           km * (u[0] - u[1] + u[2] - u[3])])
+        torque = np.array(
+            [arm * (u[1] - u[3]), arm * (u[2] - u[0]), km * (u[0] - u[1] + u[2] - u[3])]
+        )
         np.testing.assert_allclose(force, 0.0, atol=1e-8)
         np.testing.assert_allclose(torque, 0.0, atol=1e-8)
         assert t.UL[i] == pytest.approx(gamma, abs=1e-12)
@@ -77,7 +83,7 @@ def test_force_model_and_double_integrators():
 
 def test_trim_is_reference_start_and_guess():
     config = jaxadmm.load_config(CONFIGS / "ral20_p2p.toml", ["problem.knots=6"])
-    team, data, guess = tm.from_config(config)
+    team, data, guess = build.from_config(config)
     _, t = ral20_trim(3)
     np.testing.assert_allclose(data.agents.cost.u_ref[:, 0], t.UA, atol=1e-12)
     np.testing.assert_allclose(data.load.cost.u_ref[0], t.UL, atol=1e-12)
@@ -86,5 +92,4 @@ def test_trim_is_reference_start_and_guess():
     # held at the trim, the team stays where it is
     XL, XA = tm.simulate(team, data, guess.UL, guess.UA)
     np.testing.assert_allclose(XL, np.broadcast_to(data.x0_load, XL.shape), atol=1e-9)
-    np.testing.assert_allclose(XA, np.broadcast_to(data.x0_agents[:, None], XA.shape),
-                               atol=1e-9)
+    np.testing.assert_allclose(XA, np.broadcast_to(data.x0_agents[:, None], XA.shape), atol=1e-9)

@@ -86,9 +86,13 @@ def test_rotor_arms_in_world_follow_quaternion(app):
         np.testing.assert_allclose(frame.position, x[:3], atol=1e-9)
         np.testing.assert_allclose(frame.wxyz, x[3:7], atol=1e-9)
         expected = np.array([x[:3] + rotate(x[3:7], o) for o in offsets])
-        got = body_to_world(np.asarray(frame.position)[None], np.asarray(frame.wxyz)[None], offsets)[0]
+        got = body_to_world(
+            np.asarray(frame.position)[None], np.asarray(frame.wxyz)[None], offsets
+        )[0]
         np.testing.assert_allclose(got, expected, atol=1e-9)
-        assert not np.allclose(expected - x[:3], offsets), "the test attitude must not be the identity"
+        assert not np.allclose(expected - x[:3], offsets), (
+            "the test attitude must not be the identity"
+        )
     verts, faces = quad_mesh(0.175)
     assert faces.max() < len(verts)
     for o in offsets:  # a rotor disc is centred over each arm tip
@@ -102,20 +106,37 @@ def test_scene_state_cables_and_tensions(run_dir):
     np.testing.assert_allclose(state.cable_points[:, 1], np.tile(run.load_states[4, :3], (3, 1)))
     np.testing.assert_allclose(state.tensions, run.tensions[:, 4])
     assert len({tuple(c) for c in state.cable_colors}) == 3, "cables coloured by their tension"
-    assert state.load_path.shape == (run.num_knots, 3) and state.agent_paths.shape == (3, run.num_knots, 3)
+    assert state.load_path.shape == (run.num_knots, 3) and state.agent_paths.shape == (
+        3,
+        run.num_knots,
+        3,
+    )
 
 
 def test_obstacles_and_markers(app):
     scene = app.server.scene
     vertical, horizontal = (scene.get_handle_by_name(f"/run/obstacles/{i}") for i in (0, 1))
-    np.testing.assert_allclose(rotate(np.asarray(vertical.wxyz), np.array([0.0, 0, 1])), [0, 0, 1], atol=1e-12)
-    np.testing.assert_allclose(rotate(np.asarray(horizontal.wxyz), np.array([0.0, 0, 1])), [0, 1, 0], atol=1e-12)
-    assert tuple(vertical.position[:2]) == (5.0, 2.2) and horizontal.position[[0, 2]].tolist() == [7.5, 3.2]
-    np.testing.assert_allclose(scene.get_handle_by_name("/run/markers/goal").position, [10.0, 0.0, 0.0])
+    np.testing.assert_allclose(
+        rotate(np.asarray(vertical.wxyz), np.array([0.0, 0, 1])), [0, 0, 1], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        rotate(np.asarray(horizontal.wxyz), np.array([0.0, 0, 1])), [0, 1, 0], atol=1e-12
+    )
+    assert tuple(vertical.position[:2]) == (5.0, 2.2) and horizontal.position[[0, 2]].tolist() == [
+        7.5,
+        3.2,
+    ]
+    np.testing.assert_allclose(
+        scene.get_handle_by_name("/run/markers/goal").position, [10.0, 0.0, 0.0]
+    )
 
 
 def test_two_d_runs_are_drawn_in_the_xz_plane(tmp_path):
-    run = load_run(write_run_dir(tmp_path, dim=2, agent="double_integrator", b=2, cable_model="force", tensions=False))
+    run = load_run(
+        write_run_dir(
+            tmp_path, dim=2, agent="double_integrator", b=2, cable_model="force", tensions=False
+        )
+    )
     state = scene_state_at(run, 3)
     np.testing.assert_allclose(state.load_position, lift3(run.load_states[3, :2]))
     assert state.load_position[1] == 0.0 and state.agent_positions[:, 1].tolist() == [0.0, 0.0]
@@ -128,9 +149,13 @@ def test_time_slider_moves_objects(app):
     app.time_slider.value = float(run.t[0])
     p0 = np.array(app.scene.agent_frames[0].position)
     app.time_slider.value = float(run.t[-1])
-    np.testing.assert_allclose(app.scene.agent_frames[0].position, run.agent_states[0, -1, :3], atol=1e-9)
+    np.testing.assert_allclose(
+        app.scene.agent_frames[0].position, run.agent_states[0, -1, :3], atol=1e-9
+    )
     np.testing.assert_allclose(app.scene.load.position, run.load_states[-1, :3], atol=1e-9)
-    np.testing.assert_allclose(app.scene.cables.points[:, 1], np.tile(run.load_states[-1, :3], (3, 1)), atol=1e-6)
+    np.testing.assert_allclose(
+        app.scene.cables.points[:, 1], np.tile(run.load_states[-1, :3], (3, 1)), atol=1e-6
+    )
     assert np.linalg.norm(np.array(app.scene.agent_frames[0].position) - p0) > 9.0
 
 
@@ -142,10 +167,14 @@ def test_iteration_slider_changes_splines(app):
     assert app.iterate == 0 and "iterate 1 of 5" in app.iter_note.content
     _, agents = trajectories(run, 0)
     np.testing.assert_allclose(app.scene.agent_paths[0].points, agents[0, :, :3], atol=1e-6)
-    np.testing.assert_allclose(app.scene.load_path.points, run.iterate_load_states[0, :, :3], atol=1e-6)
+    np.testing.assert_allclose(
+        app.scene.load_path.points, run.iterate_load_states[0, :, :3], atol=1e-6
+    )
     assert np.abs(np.array(app.scene.agent_paths[0].points) - final).max() > 0.1
     app.iter_slider.value = 3
-    np.testing.assert_allclose(app.scene.load_path.points, run.iterate_load_states[2, :, :3], atol=1e-6)
+    np.testing.assert_allclose(
+        app.scene.load_path.points, run.iterate_load_states[2, :, :3], atol=1e-6
+    )
 
 
 def test_gui_panels_show_summary_and_convergence(app):
@@ -193,7 +222,10 @@ def test_batch_formation_selector_and_grid(batch_dir):
         np.testing.assert_allclose(app.scene.agent_frames[1].position, expected, atol=1e-9)
         app.grid_toggle.value = True
         grid = app.grid
-        assert grid.quads.batched_positions.shape == (9, 3) and grid.loads.batched_positions.shape == (3, 3)
+        assert grid.quads.batched_positions.shape == (
+            9,
+            3,
+        ) and grid.loads.batched_positions.shape == (3, 3)
         app.time_slider.value = 5.0
         expected = np.concatenate([r.agent_states[:, -1, :3] for r in runs]) + grid.agent_offsets
         np.testing.assert_allclose(grid.quads.batched_positions, expected, atol=1e-5)
@@ -228,7 +260,11 @@ def _bad_cases(tmp: Path):
     (d / "summary.json").write_text(json.dumps(summary))
     yield "text file", d, "result.npz: not a readable .npz archive"
     bad = dict(arrays, agent_states=arrays["agent_states"][:, :-1])
-    yield "shape", _write(tmp / "shape", bad, summary), "result.npz: array agent_states has shape (3, 14, 13)"
+    yield (
+        "shape",
+        _write(tmp / "shape", bad, summary),
+        "result.npz: array agent_states has shape (3, 14, 13)",
+    )
     bad = dict(arrays, tensions=np.ones((2, 14)))
     yield "tensions", _write(tmp / "tens", bad, summary), "array tensions has shape (2, 14)"
     bad = {k: v for k, v in arrays.items() if k != "iterate_agent_states"}
@@ -237,7 +273,11 @@ def _bad_cases(tmp: Path):
     d = _write(tmp / "badjson", arrays, None)
     (d / "summary.json").write_text("{not json")
     yield "bad json", d, "summary.json: not valid JSON"
-    yield "no model", _write(tmp / "nomodel", arrays, {"status": "x"}), "summary.json: missing object field 'model'"
+    yield (
+        "no model",
+        _write(tmp / "nomodel", arrays, {"status": "x"}),
+        "summary.json: missing object field 'model'",
+    )
     s2 = json.loads(json.dumps(summary))
     s2["model"]["num_agents"] = 4
     expected = "agent_states has shape (3, 15, 13), expected (b, N, nx) = (4, 15, 13)"
@@ -261,7 +301,9 @@ def test_bad_batch_names_the_file(tmp_path, batch_dir):
     (d / "batch.npz").write_bytes((batch_dir / "batch.npz").read_bytes())
     problems = json.loads((batch_dir / "batch_summary.json").read_text())["problems"]
     (d / "batch_summary.json").write_text(json.dumps({"problems": problems[:2]}))
-    with pytest.raises(ViewerInputError, match=r"batch\.npz: array\(s\) .* lack a leading problem axis of length 2"):
+    with pytest.raises(
+        ViewerInputError, match=r"batch\.npz: array\(s\) .* lack a leading problem axis of length 2"
+    ):
         load_runs(d)
 
 
@@ -277,7 +319,9 @@ def test_view_command_exit_codes(tmp_path, capsys, run_dir):
 def _decode_embedded(html: str) -> dict:
     b64 = re.search(r'window\.__VISER_EMBED_DATA__="([A-Za-z0-9+/=]+)"', html).group(1)
     raw = base64.b64decode(b64)
-    inner = zstandard.ZstdDecompressor().decompress(raw[8:], max_output_size=int.from_bytes(raw[:8], "little"))
+    inner = zstandard.ZstdDecompressor().decompress(
+        raw[8:], max_output_size=int.from_bytes(raw[:8], "little")
+    )
     n = int.from_bytes(inner[:8], "little")
     return msgspec.msgpack.decode(inner[8 : 8 + n])
 
@@ -290,7 +334,13 @@ def test_export_writes_self_contained_html(run_dir, tmp_path):
     data = _decode_embedded(html)
     assert data["durationSeconds"] == pytest.approx(5.0, abs=0.1)
     names = {m[1].get("name") for m in data["messages"]}
-    assert {"/run/agents/0", "/run/agents/2", "/run/load", "/run/cables", "/run/paths/load"} <= names
+    assert {
+        "/run/agents/0",
+        "/run/agents/2",
+        "/run/load",
+        "/run/cables",
+        "/run/paths/load",
+    } <= names
     updates = [m for m in data["messages"] if m[1].get("name") == "/run/agents/0" and m[0] > 0]
     assert len(updates) > 50, "per-frame pose updates are recorded"
 
@@ -308,11 +358,21 @@ def test_live_view_draws_latest_iterate():
     try:
         assert live.get_port() > 0
         for j in range(5):
-            live.update(j + 1, arrays["iterate_load_states"][j], arrays["iterate_agent_states"][j], 0.1 / (j + 1), 9.0)
+            live.update(
+                j + 1,
+                arrays["iterate_load_states"][j],
+                arrays["iterate_agent_states"][j],
+                0.1 / (j + 1),
+                9.0,
+            )
         assert live.wait_drawn(5, timeout=10)
-        np.testing.assert_allclose(live.scene.load_path.points, arrays["iterate_load_states"][4, :, :3], atol=1e-6)
         np.testing.assert_allclose(
-            live.scene.agent_frames[0].position, arrays["iterate_agent_states"][4, 0, -1, :3], atol=1e-9
+            live.scene.load_path.points, arrays["iterate_load_states"][4, :, :3], atol=1e-6
+        )
+        np.testing.assert_allclose(
+            live.scene.agent_frames[0].position,
+            arrays["iterate_agent_states"][4, 0, -1, :3],
+            atol=1e-9,
         )
         assert "Outer iteration 5" in live.status.content
         assert live.plot.data[0][-1] == 5

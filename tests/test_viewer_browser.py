@@ -19,8 +19,15 @@ from jaxadmm.viewer import export_html, serve  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [
-    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
 ]
 VIEWPORT = {"width": 1100, "height": 700}
 SCENE_WIDTH = 740  # the GUI panel (with its red/blue convergence plot) lies to the right of this
@@ -38,7 +45,10 @@ def _skip_reason() -> str | None:
     return None
 
 
-pytestmark = [pytest.mark.browser, pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")]
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or ""),
+]
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +68,9 @@ def run_dir(tmp_path_factory):
 
 def open_page(browser, url: str, viewport: dict = VIEWPORT):
     page = browser.new_page(viewport=viewport)
-    page.set_default_timeout(90_000)  # software WebGL on a busy 2-core runner can take tens of seconds a frame
+    page.set_default_timeout(
+        90_000
+    )  # software WebGL on a busy 2-core runner can take tens of seconds a frame
     page.goto(url)
     page.add_style_tag(content=".mantine-Notifications-root{display:none !important}")
     return page
@@ -154,7 +166,9 @@ def test_batch_grid_renders(browser, tmp_path):
 
 def test_exported_html_plays_offline(browser, run_dir, tmp_path):
     out = export_html(run_dir, tmp_path / "run.html")
-    page = open_page(browser, out.as_uri(), viewport={"width": 720, "height": 480})  # no GUI panel offline
+    page = open_page(
+        browser, out.as_uri(), viewport={"width": 720, "height": 480}
+    )  # no GUI panel offline
     first = poll(page, rendered)
     poll(page, lambda img: changed_pixels(first, img) > 1000, timeout=20.0)
     page.close()

@@ -14,7 +14,9 @@ RADIUS, HEIGHT = 0.9428, 4.0 / 3.0
 def quat_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Unit quaternions wxyz ``(..., 4)`` from axes ``(..., 3)`` and angles ``(...)``."""
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
-    return np.concatenate([np.cos(angle / 2)[..., None], np.sin(angle / 2)[..., None] * axis], axis=-1)
+    return np.concatenate(
+        [np.cos(angle / 2)[..., None], np.sin(angle / 2)[..., None] * axis], axis=-1
+    )
 
 
 def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -22,14 +24,28 @@ def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     pw, px, py, pz = np.moveaxis(p, -1, 0)
     qw, qx, qy, qz = np.moveaxis(q, -1, 0)
     return np.stack(
-        [pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
-         pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw], -1
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        -1,
     )
 
 
 def make_result(
-    n: int = 15, b: int = 3, k: int = 5, *, dim: int = 3, agent: str = "quadrotor", cable_model: str = "tension",
-    iterates: bool = True, tensions: bool = True, obstacles: bool = True, shift: float = 0.0,
+    n: int = 15,
+    b: int = 3,
+    k: int = 5,
+    *,
+    dim: int = 3,
+    agent: str = "quadrotor",
+    cable_model: str = "tension",
+    iterates: bool = True,
+    tensions: bool = True,
+    obstacles: bool = True,
+    shift: float = 0.0,
 ) -> tuple[dict[str, np.ndarray], dict]:
     """Arrays of ``result.npz`` and the dict of ``summary.json`` for a b-agent team moving the load 10 m in x.
 
@@ -44,7 +60,10 @@ def make_result(
 
     def team(bump: float) -> tuple[np.ndarray, np.ndarray]:
         if dim == 3:
-            load_p = np.stack([10.0 * smooth, shift + bump * np.sin(np.pi * s), 0.3 * bump * np.sin(np.pi * s)], -1)
+            load_p = np.stack(
+                [10.0 * smooth, shift + bump * np.sin(np.pi * s), 0.3 * bump * np.sin(np.pi * s)],
+                -1,
+            )
         else:
             load_p = np.stack([10.0 * smooth, bump * np.sin(np.pi * s)], -1)
         load = np.concatenate([load_p, np.gradient(load_p, t, axis=0)], -1)
@@ -62,8 +81,12 @@ def make_result(
                 v3 = v if dim == 3 else np.stack([v[:, 0], np.zeros(n), v[:, 1]], -1)
                 outward = np.array([rel[0], rel[1] if dim == 3 else 0.0, 0.0])
                 tilt_axis = np.cross([0.0, 0.0, 1.0], outward)
-                q_tilt = quat_axis_angle(np.broadcast_to(tilt_axis, (n, 3)), np.full(n, np.deg2rad(15.0)))
-                q_pitch = quat_axis_angle(np.broadcast_to([0.0, 1.0, 0.0], (n, 3)), 0.4 * np.sin(2 * np.pi * s))
+                q_tilt = quat_axis_angle(
+                    np.broadcast_to(tilt_axis, (n, 3)), np.full(n, np.deg2rad(15.0))
+                )
+                q_pitch = quat_axis_angle(
+                    np.broadcast_to([0.0, 1.0, 0.0], (n, 3)), 0.4 * np.sin(2 * np.pi * s)
+                )
                 q_yaw = quat_axis_angle(np.broadcast_to([0.0, 0.0, 1.0], (n, 3)), 0.5 * s + 0.3 * i)
                 q = quat_mul(q_yaw, quat_mul(q_pitch, q_tilt))
                 omega = np.stack([0.1 * np.cos(2 * np.pi * s), 0.2 * np.ones(n), 0.1 * s], -1)
@@ -102,10 +125,20 @@ def make_result(
         "max_violation": float(arrays["violation_history"][-1]),
         "max_cable_length_error_m": 2.5e-4,
         "model": {
-            "dim": dim, "agent": agent, "num_agents": b, "cable_model": cable_model, "integrator": "rk3",
-            "dt": float(t[1] - t[0]), "N": n, "agent_mass": 0.5, "load_mass": 1.0,
-            "cable_length": [CABLE_LENGTH] * b, "inertia": [0.0023, 0.0023, 0.004], "arm_length": 0.175,
-            "km": 0.0245, "report_compat": False,
+            "dim": dim,
+            "agent": agent,
+            "num_agents": b,
+            "cable_model": cable_model,
+            "integrator": "rk3",
+            "dt": float(t[1] - t[0]),
+            "N": n,
+            "agent_mass": 0.5,
+            "load_mass": 1.0,
+            "cable_length": [CABLE_LENGTH] * b,
+            "inertia": [0.0023, 0.0023, 0.004],
+            "arm_length": 0.175,
+            "km": 0.0245,
+            "report_compat": False,
         },
         "load_start": [0.0, shift, 0.0][:dim] if dim == 3 else [0.0, 0.0],
         "load_goal": [10.0, shift, 0.0][:dim] if dim == 3 else [10.0, 0.0],

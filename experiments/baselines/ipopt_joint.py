@@ -82,12 +82,57 @@ class Experiment:
 
 
 EXPERIMENTS = {
-    "A": Experiment("A", 2, "double_integrator", 11, 0.1, "semi_implicit_euler",
-                    1.0, 0.1, 1e3, 1e-3, 1e-3, 10.0, 1.0, 1.0, True),
-    "B": Experiment("B", 3, "double_integrator", 11, 0.1, "semi_implicit_euler",
-                    0.01, 1e-6, 1e3, 0.01, 1e-4, 1e3, 1.0, 1.0, False),
-    "C": Experiment("C", 3, "quadrotor", 15, 5.0 / 14.0, "rk3",
-                    0.01, 1e-5, 1e4, 0.01, 1e-4, 1e3, 0.5, 1.0, False),
+    "A": Experiment(
+        "A",
+        2,
+        "double_integrator",
+        11,
+        0.1,
+        "semi_implicit_euler",
+        1.0,
+        0.1,
+        1e3,
+        1e-3,
+        1e-3,
+        10.0,
+        1.0,
+        1.0,
+        True,
+    ),
+    "B": Experiment(
+        "B",
+        3,
+        "double_integrator",
+        11,
+        0.1,
+        "semi_implicit_euler",
+        0.01,
+        1e-6,
+        1e3,
+        0.01,
+        1e-4,
+        1e3,
+        1.0,
+        1.0,
+        False,
+    ),
+    "C": Experiment(
+        "C",
+        3,
+        "quadrotor",
+        15,
+        5.0 / 14.0,
+        "rk3",
+        0.01,
+        1e-5,
+        1e4,
+        0.01,
+        1e-4,
+        1e3,
+        0.5,
+        1.0,
+        False,
+    ),
 }
 
 
@@ -128,8 +173,9 @@ def _quad_f(x, u, m, quat_mode="rotation"):
     qr = q / ca.norm_2(q) if quat_mode == "rotation" else q
     rot, f_c = u[0:4], u[4:7]
     F = ca.vertcat(0, 0, rot[0] + rot[1] + rot[2] + rot[3])
-    tau = ca.vertcat(ARM * (rot[1] - rot[3]), ARM * (rot[2] - rot[0]),
-                     KM * (rot[0] - rot[1] + rot[2] - rot[3]))
+    tau = ca.vertcat(
+        ARM * (rot[1] - rot[3]), ARM * (rot[2] - rot[0]), KM * (rot[0] - rot[1] + rot[2] - rot[3])
+    )
     qdot = 0.5 * _quat_mult(q, ca.vertcat(0, w))
     vdot = _gravity(3) + (ca.mtimes(_quat_rot(qr), F) + f_c) / m
     wdot = (tau - ca.cross(w, J * w)) / J
@@ -162,7 +208,7 @@ def _step_agent(ex: Experiment, x, u, m, quat_mode="rotation"):
         qn = xn[3:7] / ca.norm_2(xn[3:7])
         return ca.vertcat(xn[0:3], qn, xn[7:13])
     d = ex.dim
-    f = lambda z: _pm_f(z, u[:d] + u[d:2 * d], m, d)
+    f = lambda z: _pm_f(z, u[:d] + u[d : 2 * d], m, d)
     if ex.integrator == "semi_implicit_euler":
         return _sie(f, x, ex.dt, d)
     return _rk3(f, x, ex.dt)
@@ -197,9 +243,17 @@ class JointNLP:
     quat_mode: str = "rotation"
 
     def pack_params(self, xl0, xa0, xlg, xag, m_agent, m_load, cable):
-        return np.concatenate([
-            np.ravel(xl0), np.ravel(xa0), np.ravel(xlg), np.ravel(xag),
-            np.ravel(m_agent), [float(m_load)], np.ravel(cable)]).astype(float)
+        return np.concatenate(
+            [
+                np.ravel(xl0),
+                np.ravel(xa0),
+                np.ravel(xlg),
+                np.ravel(xag),
+                np.ravel(m_agent),
+                [float(m_load)],
+                np.ravel(cable),
+            ]
+        ).astype(float)
 
     def pack_w(self, XL, UL, XA, UA):
         """XL (N, 2d) (knot 1 ignored), UL (N-1, b d), XA (b, N, nx), UA (b, N-1, nu)."""
@@ -229,8 +283,9 @@ def _cache_key(experiment, b, print_level, ipopt_options, quat_mode):
     return (experiment, int(b), int(print_level), tuple(sorted(opts.items())), quat_mode)
 
 
-def build_nlp(experiment="C", b=3, print_level=0, ipopt_options=None,
-              quat_mode="rotation") -> JointNLP:
+def build_nlp(
+    experiment="C", b=3, print_level=0, ipopt_options=None, quat_mode="rotation"
+) -> JointNLP:
     """Build (or fetch from the cache) the NLP of one shape.
 
     The cache key is (experiment, b, print_level, Ipopt options, quat_mode); everything
@@ -241,13 +296,15 @@ def build_nlp(experiment="C", b=3, print_level=0, ipopt_options=None,
         raise ValueError(f"quat_mode must be one of {QUAT_MODES}")
     key = _cache_key(experiment, b, print_level, ipopt_options, quat_mode)
     if key not in _NLP_CACHE:
-        _NLP_CACHE[key] = _build(EXPERIMENTS[experiment], int(b), int(print_level),
-                                 dict(key[3]), quat_mode)
+        _NLP_CACHE[key] = _build(
+            EXPERIMENTS[experiment], int(b), int(print_level), dict(key[3]), quat_mode
+        )
     return _NLP_CACHE[key]
 
 
-def _build(ex: Experiment, b: int, print_level: int, ipopt_options: dict,
-           quat_mode: str = "rotation") -> JointNLP:
+def _build(
+    ex: Experiment, b: int, print_level: int, ipopt_options: dict, quat_mode: str = "rotation"
+) -> JointNLP:
     t0 = time.perf_counter()
     if ex.name == "A" and b != 2:
         raise ValueError("experiment A has exactly 2 agents")
@@ -289,8 +346,8 @@ def _build(ex: Experiment, b: int, print_level: int, ipopt_options: dict,
     s_ma, s_ml, s_d = ptake(b), ptake(1), ptake(b)
     p = ca.SX.sym("p", pcount[0])
     xl0, xlg = p[s_xl0], p[s_xlg]
-    xa0 = [p[s_xa0][i * nx:(i + 1) * nx] for i in range(b)]
-    xag = [p[s_xag][i * nx:(i + 1) * nx] for i in range(b)]
+    xa0 = [p[s_xa0][i * nx : (i + 1) * nx] for i in range(b)]
+    xag = [p[s_xag][i * nx : (i + 1) * nx] for i in range(b)]
     m_a = p[s_ma]
     m_l = p[s_ml]
     dc = p[s_d]
@@ -320,12 +377,12 @@ def _build(ex: Experiment, b: int, print_level: int, ipopt_options: dict,
     for k in range(N - 1):
         f_tot = 0
         for i in range(b):
-            f_tot = f_tot + UL[k][i * d:(i + 1) * d]
+            f_tot = f_tot + UL[k][i * d : (i + 1) * d]
         g.append(XL[k + 1] - _step_load(ex, XL[k], f_tot, m_l))
         for i in range(b):
             g.append(XA[i][k + 1] - _step_agent(ex, XA[i][k], UA[i][k], m_a[i], quat_mode))
         for i in range(b):
-            g.append(UL[k][i * d:(i + 1) * d] + UA[i][k][ex.nact:ex.nact + d])
+            g.append(UL[k][i * d : (i + 1) * d] + UA[i][k][ex.nact : ex.nact + d])
         kk = k + 1  # distance at knots 2..N
         if not (ex.terminal_goal and kk == N - 1):
             for i in range(b):
@@ -349,14 +406,38 @@ def _build(ex: Experiment, b: int, print_level: int, ipopt_options: dict,
     solver = ca.nlpsol("joint", "ipopt", nlp, opts)
     cost_fn = ca.Function("cost", [w, p], [J])
     g_fn = ca.Function("g", [w, p], [g])
-    return JointNLP(ex, b, solver, np.zeros(ng), np.zeros(ng), nw, p.shape[0], xl_idx, ul_idx,
-                    xa_idx, ua_idx, time.perf_counter() - t0, cost_fn, g_fn, quat_mode)
+    return JointNLP(
+        ex,
+        b,
+        solver,
+        np.zeros(ng),
+        np.zeros(ng),
+        nw,
+        p.shape[0],
+        xl_idx,
+        ul_idx,
+        xa_idx,
+        ua_idx,
+        time.perf_counter() - t0,
+        cost_fn,
+        g_fn,
+        quat_mode,
+    )
 
 
 # ----------------------------------------------------------------------------- problem data
-def formation(experiment="C", b=3, radius=RADIUS, height=HEIGHT, azimuth_offset=0.0,
-              load_start=None, load_goal=None, agent_mass=None, load_mass=None,
-              cable_length=None):
+def formation(
+    experiment="C",
+    b=3,
+    radius=RADIUS,
+    height=HEIGHT,
+    azimuth_offset=0.0,
+    load_start=None,
+    load_goal=None,
+    agent_mass=None,
+    load_mass=None,
+    cable_length=None,
+):
     """Initial/goal states, masses and cable lengths of one problem instance."""
     ex = EXPERIMENTS[experiment]
     d, nx = ex.dim, ex.nx
@@ -378,7 +459,7 @@ def formation(experiment="C", b=3, radius=RADIUS, height=HEIGHT, azimuth_offset=
         th = 2 * np.pi * np.arange(b) / b + azimuth_offset
         offs = np.stack([radius * np.cos(th), radius * np.sin(th), np.full(b, height)], 1)
         if cable_length is None:
-            cable_length = np.sqrt(radius ** 2 + height ** 2)
+            cable_length = np.sqrt(radius**2 + height**2)
         cable = np.broadcast_to(np.asarray(cable_length, float), (b,)).copy()
     xl0 = np.concatenate([load_start, np.zeros(d)])
     xlg = np.concatenate([load_goal, np.zeros(d)])
@@ -391,14 +472,22 @@ def formation(experiment="C", b=3, radius=RADIUS, height=HEIGHT, azimuth_offset=
         else:
             xa0[i] = np.concatenate([load_start + offs[i], np.zeros(d)])
             xag[i] = np.concatenate([load_goal + offs[i], np.zeros(d)])
-    m_a = np.broadcast_to(np.asarray(ex.agent_mass if agent_mass is None else agent_mass,
-                                     float), (b,)).copy()
+    m_a = np.broadcast_to(
+        np.asarray(ex.agent_mass if agent_mass is None else agent_mass, float), (b,)
+    ).copy()
     m_l = float(ex.load_mass if load_mass is None else load_mass)
     return dict(xl0=xl0, xa0=xa0, xlg=xlg, xag=xag, m_agent=m_a, m_load=m_l, cable=cable)
 
 
-def initial_guess(nlp: JointNLP, prob: dict, init="straight_line", tension="vertical",
-                  rotors="with_cable", seed=0, velocity="constant"):
+def initial_guess(
+    nlp: JointNLP,
+    prob: dict,
+    init="straight_line",
+    tension="vertical",
+    rotors="with_cable",
+    seed=0,
+    velocity="constant",
+):
     """Initial guess arrays (XL (N,2d), UL (N-1,bd), XA (b,N,nx), UA (b,N-1,nu)).
 
     init:
@@ -417,8 +506,12 @@ def initial_guess(nlp: JointNLP, prob: dict, init="straight_line", tension="vert
     ex, b = nlp.ex, nlp.b
     N, d, nx, nu = ex.N, ex.dim, ex.nx, ex.nu
     if isinstance(init, dict):
-        return (np.asarray(init["load_states"]), np.asarray(init["load_controls"]),
-                np.asarray(init["agent_states"]), np.asarray(init["agent_controls"]))
+        return (
+            np.asarray(init["load_states"]),
+            np.asarray(init["load_controls"]),
+            np.asarray(init["agent_states"]),
+            np.asarray(init["agent_controls"]),
+        )
     xl0, xlg, xa0, xag = prob["xl0"], prob["xlg"], prob["xa0"], prob["xag"]
     m_a, m_l = prob["m_agent"], prob["m_load"]
     tf = (N - 1) * ex.dt
@@ -453,9 +546,9 @@ def initial_guess(nlp: JointNLP, prob: dict, init="straight_line", tension="vert
                 else:
                     raise ValueError(tension)
                 f_load = T * e
-                UL[k, i * d:(i + 1) * d] = f_load
+                UL[k, i * d : (i + 1) * d] = f_load
                 f_agent = -f_load
-                UA[i, k, ex.nact:] = f_agent
+                UA[i, k, ex.nact :] = f_agent
                 if ex.agent == "quadrotor":
                     thrust = m_a[i] * G - (f_agent[2] if rotors == "with_cable" else 0.0)
                     UA[i, k, :4] = thrust / 4
@@ -484,11 +577,26 @@ def initial_guess(nlp: JointNLP, prob: dict, init="straight_line", tension="vert
 
 
 # ----------------------------------------------------------------------------- solve
-def solve_joint(experiment="C", b=None, radius=RADIUS, height=HEIGHT, azimuth_offset=0.0,
-                load_start=None, load_goal=None, agent_mass=None, load_mass=None,
-                cable_length=None, init="straight_line", print_level=0, tension="vertical",
-                rotors="with_cable", velocity="constant", ipopt_options=None,
-                quat_mode="rotation", nlp: JointNLP | None = None):
+def solve_joint(
+    experiment="C",
+    b=None,
+    radius=RADIUS,
+    height=HEIGHT,
+    azimuth_offset=0.0,
+    load_start=None,
+    load_goal=None,
+    agent_mass=None,
+    load_mass=None,
+    cable_length=None,
+    init="straight_line",
+    print_level=0,
+    tension="vertical",
+    rotors="with_cable",
+    velocity="constant",
+    ipopt_options=None,
+    quat_mode="rotation",
+    nlp: JointNLP | None = None,
+):
     """Solve one joint problem with Ipopt; the NLP of this shape is built once and cached.
 
     Returns dict(cost, max_violation (max |c| over all equality constraints, squared
@@ -501,14 +609,30 @@ def solve_joint(experiment="C", b=None, radius=RADIUS, height=HEIGHT, azimuth_of
     ex = EXPERIMENTS[experiment]
     if b is None:
         b = 2 if experiment == "A" else 3
-    fresh = nlp is None and not _is_cached(experiment, b, print_level, ipopt_options,
-                                           quat_mode)
+    fresh = nlp is None and not _is_cached(experiment, b, print_level, ipopt_options, quat_mode)
     if nlp is None:
         nlp = build_nlp(experiment, b, print_level, ipopt_options, quat_mode)
-    prob = formation(experiment, b, radius, height, azimuth_offset, load_start, load_goal,
-                     agent_mass, load_mass, cable_length)
-    par = nlp.pack_params(prob["xl0"], prob["xa0"], prob["xlg"], prob["xag"],
-                          prob["m_agent"], prob["m_load"], prob["cable"])
+    prob = formation(
+        experiment,
+        b,
+        radius,
+        height,
+        azimuth_offset,
+        load_start,
+        load_goal,
+        agent_mass,
+        load_mass,
+        cable_length,
+    )
+    par = nlp.pack_params(
+        prob["xl0"],
+        prob["xa0"],
+        prob["xlg"],
+        prob["xag"],
+        prob["m_agent"],
+        prob["m_load"],
+        prob["cable"],
+    )
     XL0, UL0, XA0, UA0 = initial_guess(nlp, prob, init, tension, rotors, velocity=velocity)
     w0 = nlp.pack_w(XL0, UL0, XA0, UA0)
     t0 = time.perf_counter()
@@ -519,13 +643,29 @@ def solve_joint(experiment="C", b=None, radius=RADIUS, height=HEIGHT, azimuth_of
     gval = np.asarray(sol["g"]).ravel()
     XL, UL, XA, UA = nlp.unpack_w(w, prob["xl0"], prob["xa0"])
     d = ex.dim
-    cab = np.stack([np.abs(np.linalg.norm(XA[i, :, :d] - XL[:, :d], axis=1) - prob["cable"][i])
-                    for i in range(b)])
-    model = dict(dim=d, agent=ex.agent, num_agents=b, cable_model="force",
-                 integrator=ex.integrator, dt=ex.dt, N=ex.N,
-                 agent_mass=prob["m_agent"].tolist(), load_mass=prob["m_load"],
-                 cable_length=prob["cable"].tolist(), inertia=list(INERTIA), arm_length=ARM,
-                 km=KM, report_compat=False, quat_mode=nlp.quat_mode)
+    cab = np.stack(
+        [
+            np.abs(np.linalg.norm(XA[i, :, :d] - XL[:, :d], axis=1) - prob["cable"][i])
+            for i in range(b)
+        ]
+    )
+    model = dict(
+        dim=d,
+        agent=ex.agent,
+        num_agents=b,
+        cable_model="force",
+        integrator=ex.integrator,
+        dt=ex.dt,
+        N=ex.N,
+        agent_mass=prob["m_agent"].tolist(),
+        load_mass=prob["m_load"],
+        cable_length=prob["cable"].tolist(),
+        inertia=list(INERTIA),
+        arm_length=ARM,
+        km=KM,
+        report_compat=False,
+        quat_mode=nlp.quat_mode,
+    )
     return dict(
         cost=float(sol["f"]),
         max_violation=float(np.max(np.abs(gval))) if gval.size else 0.0,
@@ -535,8 +675,12 @@ def solve_joint(experiment="C", b=None, radius=RADIUS, height=HEIGHT, azimuth_of
         build_time_s=nlp.build_time_s if fresh else 0.0,
         success=bool(stats.get("success", False)),
         status=str(stats.get("return_status", "")),
-        load_states=XL, agent_states=XA, load_controls=UL, agent_controls=UA,
-        t=ex.dt * np.arange(ex.N), model=model,
+        load_states=XL,
+        agent_states=XA,
+        load_controls=UL,
+        agent_controls=UA,
+        t=ex.dt * np.arange(ex.N),
+        model=model,
     )
 
 
@@ -546,17 +690,21 @@ def _is_cached(experiment, b, print_level, ipopt_options, quat_mode="rotation"):
 
 def to_result_npz(res: dict) -> dict:
     """Arrays in the result.npz format of jaxadmm (for reference_sim.resimulate)."""
-    return {k: np.asarray(res[k]) for k in
-            ("t", "load_states", "load_controls", "agent_states", "agent_controls")}
+    return {
+        k: np.asarray(res[k])
+        for k in ("t", "load_states", "load_controls", "agent_states", "agent_controls")
+    }
 
 
 # ----------------------------------------------------------------------------- main
 def _resim_check(res):
     import os
     import sys
+
     here = os.path.dirname(os.path.abspath(__file__))
     sys.path.insert(0, os.path.join(here, "..", "..", "tests"))
     from reference_sim import resimulate  # our own independent NumPy simulator
+
     out = resimulate(to_result_npz(res), res["model"])
     return out
 
@@ -572,17 +720,19 @@ def main(argv=None):
     for name in args.experiments:
         times, res = [], None
         for _ in range(args.repeats):
-            res = solve_joint(name, print_level=args.print_level, quat_mode=args.quat_mode,
-                              velocity=args.velocity)
+            res = solve_joint(
+                name, print_level=args.print_level, quat_mode=args.quat_mode, velocity=args.velocity
+            )
             times.append(res["solve_time_s"])
-        nlp = build_nlp(name, 2 if name == "A" else 3, args.print_level,
-                        quat_mode=args.quat_mode)
+        nlp = build_nlp(name, 2 if name == "A" else 3, args.print_level, quat_mode=args.quat_mode)
         resim = _resim_check(res)
-        print(f"{name}: cost {res['cost']:.6f}  iterations {res['iterations']}  "
-              f"median solve {np.median(times) * 1e3:.1f} ms (min {min(times) * 1e3:.1f}, "
-              f"max {max(times) * 1e3:.1f})  build {nlp.build_time_s * 1e3:.0f} ms  "
-              f"max|c| {res['max_violation']:.2e}  cable err {res['max_cable_error_m']:.2e} m  "
-              f"status {res['status']}  resim max state err {resim['max_state_error']:.2e}")
+        print(
+            f"{name}: cost {res['cost']:.6f}  iterations {res['iterations']}  "
+            f"median solve {np.median(times) * 1e3:.1f} ms (min {min(times) * 1e3:.1f}, "
+            f"max {max(times) * 1e3:.1f})  build {nlp.build_time_s * 1e3:.0f} ms  "
+            f"max|c| {res['max_violation']:.2e}  cable err {res['max_cable_error_m']:.2e} m  "
+            f"status {res['status']}  resim max state err {resim['max_state_error']:.2e}"
+        )
 
 
 if __name__ == "__main__":

@@ -12,6 +12,15 @@ from jaxadmm.models.point_mass import (
 from jaxadmm.models.quadrotor import Quadrotor, QuadrotorParams, quadrotor_params
 
 __all__ = [
-    "CABLE_MODELS", "Body", "PointMass", "PointMassParams", "Quadrotor", "QuadrotorParams",
-    "default_gravity", "double_integrator", "load", "point_mass_params", "quadrotor_params",
+    "CABLE_MODELS",
+    "Body",
+    "PointMass",
+    "PointMassParams",
+    "Quadrotor",
+    "QuadrotorParams",
+    "default_gravity",
+    "double_integrator",
+    "load",
+    "point_mass_params",
+    "quadrotor_params",
 ]

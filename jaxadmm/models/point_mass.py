@@ -29,8 +29,9 @@ def default_gravity(dim: int, g: float = 9.81):
     return tuple([0.0] * (dim - 1) + [-g])
 
 
-def point_mass_params(dim: int, mass=1.0, num_cables: int = 1, gravity=None, cable_mask=None,
-                      dtype=None) -> PointMassParams:
+def point_mass_params(
+    dim: int, mass=1.0, num_cables: int = 1, gravity=None, cable_mask=None, dtype=None
+) -> PointMassParams:
     gravity = default_gravity(dim) if gravity is None else gravity
     cable_mask = [1.0] * num_cables if cable_mask is None else cable_mask
     a = lambda v: jnp.asarray(v, dtype=dtype)

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxadmm.models import quaternion
+from jaxadmm.core import quaternion
 from jaxadmm.models.base import Body
 
 
@@ -35,8 +35,14 @@ class QuadrotorParams(NamedTuple):
     cable_mask: jax.Array
 
 
-def quadrotor_params(mass=0.5, inertia=(0.0023, 0.0023, 0.004), arm_length=0.175, km=0.0245,
-                     gravity=(0.0, 0.0, -9.81), dtype=None) -> QuadrotorParams:
+def quadrotor_params(
+    mass=0.5,
+    inertia=(0.0023, 0.0023, 0.004),
+    arm_length=0.175,
+    km=0.0245,
+    gravity=(0.0, 0.0, -9.81),
+    dtype=None,
+) -> QuadrotorParams:
     """The R19 quadrotor by default (mass 0.5 kg)."""
     a = lambda v: jnp.asarray(v, dtype=dtype)
     return QuadrotorParams(a(mass), a(inertia), a(arm_length), a(km), a(gravity), a([1.0]))

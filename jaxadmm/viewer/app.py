@@ -55,7 +55,11 @@ def convergence_data(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Plot data: iteration numbers (default 1..K), max violation, cost ``(K,)``; values <= 0 become NaN (log axes)."""
     violation, cost = np.asarray(violation, np.float64), np.asarray(cost, np.float64)
-    k = np.arange(1, len(violation) + 1, dtype=np.float64) if iterations is None else np.asarray(iterations, np.float64)
+    k = (
+        np.arange(1, len(violation) + 1, dtype=np.float64)
+        if iterations is None
+        else np.asarray(iterations, np.float64)
+    )
     return k, np.where(violation > 0, violation, np.nan), np.where(cost > 0, cost, np.nan)
 
 
@@ -72,7 +76,13 @@ def add_convergence_plot(gui: Any, data: tuple[np.ndarray, np.ndarray, np.ndarra
         axes=(
             {},
             {"scale": "viol", "label": "max violation", "ticks": {"show": False}},
-            {"scale": "cost", "side": 1, "label": "cost", "ticks": {"show": False}, "grid": {"show": False}},
+            {
+                "scale": "cost",
+                "side": 1,
+                "label": "cost",
+                "ticks": {"show": False},
+                "grid": {"show": False},
+            },
         ),
         title="Convergence",
         aspect=1.4,
@@ -82,7 +92,9 @@ def add_convergence_plot(gui: Any, data: tuple[np.ndarray, np.ndarray, np.ndarra
 class ViewerApp:
     """GUI and scene for one run or a batch of runs on a running ``viser.ViserServer``."""
 
-    def __init__(self, server: viser.ViserServer, runs: list[RunData], is_batch: bool = False) -> None:
+    def __init__(
+        self, server: viser.ViserServer, runs: list[RunData], is_batch: bool = False
+    ) -> None:
         self.server, self.runs, self.is_batch = server, runs, is_batch
         self.problem = 0
         self._lock = threading.RLock()
@@ -103,14 +115,20 @@ class ViewerApp:
                 options = [f"{i}: {r.summary.get('status')}" for i, r in enumerate(runs)]
                 self.formation = gui.add_dropdown("Formation", options, initial_value=options[0])
                 self.grid_toggle = gui.add_checkbox("Grid view", initial_value=False)
-            self.formation.on_update(lambda _: self.select_problem(int(str(self.formation.value).split(":")[0])))
+            self.formation.on_update(
+                lambda _: self.select_problem(int(str(self.formation.value).split(":")[0]))
+            )
             self.grid_toggle.on_update(lambda _: self.set_grid_view(bool(self.grid_toggle.value)))
         with gui.add_folder("Playback"):
-            self.time_slider = gui.add_slider("Time [s]", min=t_lo, max=t_hi, step=float(step), initial_value=t_lo)
+            self.time_slider = gui.add_slider(
+                "Time [s]", min=t_lo, max=t_hi, step=float(step), initial_value=t_lo
+            )
             self.play = gui.add_checkbox("Play", initial_value=False)
             self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
         with gui.add_folder("ADMM"):
-            self.iter_slider = gui.add_slider("ADMM iteration", min=1, max=2, step=1, initial_value=2, visible=False)
+            self.iter_slider = gui.add_slider(
+                "ADMM iteration", min=1, max=2, step=1, initial_value=2, visible=False
+            )
             self.iter_note = gui.add_markdown("")
             self.plot = add_convergence_plot(
                 gui, convergence_data(runs[0].violation_history, runs[0].cost_history)
@@ -120,7 +138,9 @@ class ViewerApp:
         self.time_slider.on_update(lambda _: self.set_time(float(self.time_slider.value)))
         self.iter_slider.on_update(self._on_iter_slider)
         self._configure_problem()
-        self._player = threading.Thread(target=self._play_loop, name="jaxadmm-viewer-playback", daemon=True)
+        self._player = threading.Thread(
+            target=self._play_loop, name="jaxadmm-viewer-playback", daemon=True
+        )
         self._player.start()
 
     @property
@@ -155,8 +175,11 @@ class ViewerApp:
         k = self.run.num_iterates
         it = self.scene.iterate
         self.iter_note.content = (
-            "No iterates stored." if k == 0 else
-            "Showing the final result." if it is None else f"Showing iterate {it + 1} of {k}."
+            "No iterates stored."
+            if k == 0
+            else "Showing the final result."
+            if it is None
+            else f"Showing iterate {it + 1} of {k}."
         )
 
     def set_time(self, time_s: float) -> None:
@@ -235,7 +258,9 @@ class ViewerApp:
         self.server.stop()
 
 
-def serve(run_dir: str | Path, host: str = "127.0.0.1", port: int = 0, block: bool = True) -> ViewerApp:
+def serve(
+    run_dir: str | Path, host: str = "127.0.0.1", port: int = 0, block: bool = True
+) -> ViewerApp:
     """Serve the viewer of a run or batch directory; ``port=0`` picks a free port (see ``get_port()``)."""
     runs = load_runs(run_dir)
     if not is_loopback(host):
@@ -271,4 +296,6 @@ def view_command(
 
 def main_view(args: Any) -> int:
     """Entry point for an argparse namespace with ``run_dir``, ``host``, ``port`` and ``export``."""
-    return view_command(args.run_dir, host=args.host, port=args.port, export=getattr(args, "export", None))
+    return view_command(
+        args.run_dir, host=args.host, port=args.port, export=getattr(args, "export", None)
+    )

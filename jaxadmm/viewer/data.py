@@ -22,7 +22,10 @@ REQUIRED_ARRAYS = (
 OPTIONAL_ARRAYS = ("iterate_load_states", "iterate_agent_states", "tensions")
 REQUIRED_MODEL_KEYS = ("dim", "agent", "num_agents")
 AGENT_KINDS = ("quadrotor", "double_integrator")
-OBSTACLE_FIELDS = {"vertical_cylinder": ("x", "y", "radius"), "horizontal_cylinder": ("x", "z", "radius")}
+OBSTACLE_FIELDS = {
+    "vertical_cylinder": ("x", "y", "radius"),
+    "horizontal_cylinder": ("x", "z", "radius"),
+}
 
 
 class ViewerInputError(ValueError):
@@ -133,7 +136,9 @@ def _check_summary(summary: Any, where: str) -> None:
     for i, obs in enumerate(obstacles):
         fields = OBSTACLE_FIELDS.get(obs.get("kind")) if isinstance(obs, dict) else None
         if fields is None:
-            _fail(where, f"obstacles[{i}] has unknown kind (expected one of {tuple(OBSTACLE_FIELDS)})")
+            _fail(
+                where, f"obstacles[{i}] has unknown kind (expected one of {tuple(OBSTACLE_FIELDS)})"
+            )
         if any(not isinstance(obs.get(f), (int, float)) for f in fields):
             _fail(where, f"obstacles[{i}] ({obs['kind']}) needs numeric fields {fields}")
 
@@ -141,7 +146,10 @@ def _check_summary(summary: Any, where: str) -> None:
 def _check_arrays(arrays: dict[str, np.ndarray], summary: dict[str, Any], where: str) -> None:
     missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
     if missing:
-        _fail(where, f"missing required array(s) {', '.join(missing)} (found: {', '.join(sorted(arrays)) or 'none'})")
+        _fail(
+            where,
+            f"missing required array(s) {', '.join(missing)} (found: {', '.join(sorted(arrays)) or 'none'})",
+        )
     for key, arr in arrays.items():
         if key in REQUIRED_ARRAYS + OPTIONAL_ARRAYS and not np.issubdtype(arr.dtype, np.number):
             _fail(where, f"array {key} has non-numeric dtype {arr.dtype}")
@@ -170,7 +178,10 @@ def _check_arrays(arrays: dict[str, np.ndarray], summary: dict[str, Any], where:
         shape_error("agent_controls", f"(b, N-1, nu) with b = {b}, N-1 = {n - 1}")
     vh, ch = arrays["violation_history"], arrays["cost_history"]
     if vh.ndim != 1 or ch.shape != vh.shape:
-        _fail(where, f"violation_history {vh.shape} and cost_history {ch.shape} must be equal (K,) vectors")
+        _fail(
+            where,
+            f"violation_history {vh.shape} and cost_history {ch.shape} must be equal (K,) vectors",
+        )
     it_load, it_agents = arrays.get("iterate_load_states"), arrays.get("iterate_agent_states")
     if (it_load is None) != (it_agents is None):
         _fail(where, "iterate_load_states and iterate_agent_states must be stored together")
@@ -185,7 +196,11 @@ def _check_arrays(arrays: dict[str, np.ndarray], summary: dict[str, Any], where:
 
 
 def _make_run(arrays: dict[str, np.ndarray], summary: dict[str, Any], source: str) -> RunData:
-    fields = {k: np.asarray(arrays[k], dtype=np.float64) for k in REQUIRED_ARRAYS + OPTIONAL_ARRAYS if k in arrays}
+    fields = {
+        k: np.asarray(arrays[k], dtype=np.float64)
+        for k in REQUIRED_ARRAYS + OPTIONAL_ARRAYS
+        if k in arrays
+    }
     return RunData(source=source, summary=summary, **fields)
 
 
@@ -218,8 +233,11 @@ def load_batch(batch_dir: str | Path) -> list[RunData]:
     m = len(problems)
     bad = [k for k, a in arrays.items() if a.ndim == 0 or a.shape[0] != m]
     if bad:
-        _fail(npz_path, f"array(s) {', '.join(bad)} lack a leading problem axis of length {m} "
-                        "(from batch_summary.json)")
+        _fail(
+            npz_path,
+            f"array(s) {', '.join(bad)} lack a leading problem axis of length {m} "
+            "(from batch_summary.json)",
+        )
     runs = []
     for i, summary in enumerate(problems):
         _check_summary(summary, f"{json_path} (problems[{i}])")

@@ -19,7 +19,9 @@ def _quiet_server() -> viser.ViserServer:
         return viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
 
 
-def record_html(server: viser.ViserServer, runs: list, fps: float = 20.0, problem: int | None = None) -> str:
+def record_html(
+    server: viser.ViserServer, runs: list, fps: float = 20.0, problem: int | None = None
+) -> str:
     """Build the scene on ``server`` and record one pass through the horizon at ``fps``; returns the HTML.
 
     A single problem (``problem`` index, or the only run) is shown as a run scene, several as a grid.
@@ -46,7 +48,9 @@ def record_html(server: viser.ViserServer, runs: list, fps: float = 20.0, proble
     return recorder.as_html()
 
 
-def export_html(run_dir: str | Path, out_file: str | Path, fps: float = 20.0, problem: int | None = None) -> Path:
+def export_html(
+    run_dir: str | Path, out_file: str | Path, fps: float = 20.0, problem: int | None = None
+) -> Path:
     """Write ``out_file``: the client and the recorded playback in one HTML file (written atomically)."""
     runs = load_runs(run_dir)
     out = Path(out_file)

@@ -35,9 +35,13 @@ class LiveView:
         self._owns_server = server is None
         if server is None:
             if not is_loopback(host):
-                warnings.warn(f"jaxadmm live view listens on {host} (no authentication)", stacklevel=2)
+                warnings.warn(
+                    f"jaxadmm live view listens on {host} (no authentication)", stacklevel=2
+                )
             with contextlib.redirect_stdout(io.StringIO()):
-                server = viser.ViserServer(host=host, port=port, verbose=False, label="jaxadmm live")
+                server = viser.ViserServer(
+                    host=host, port=port, verbose=False, label="jaxadmm live"
+                )
             print(f"jaxadmm live view: http://{host}:{server.get_port()}", flush=True)
         self.server, self.dt = server, float(dt)
         self._summary = summary
@@ -56,7 +60,9 @@ class LiveView:
             self.knot = server.gui.add_slider("Knot", min=0, max=1, step=1, initial_value=0)
         self.plot: Any = None
         self.knot.on_update(lambda _: self._redraw_knot())
-        self._thread = threading.Thread(target=self._draw_loop, name="jaxadmm-live-view", daemon=True)
+        self._thread = threading.Thread(
+            target=self._draw_loop, name="jaxadmm-live-view", daemon=True
+        )
         self._thread.start()
 
     def update(
@@ -74,7 +80,8 @@ class LiveView:
         """Block until ``iteration`` (or a later one) is on screen; False on timeout."""
         with self._drawn:
             return self._drawn.wait_for(
-                lambda: self.drawn_iteration is not None and self.drawn_iteration >= iteration, timeout
+                lambda: self.drawn_iteration is not None and self.drawn_iteration >= iteration,
+                timeout,
             )
 
     def _run_of(self, load: np.ndarray, agents: np.ndarray, history: list) -> RunData:
@@ -83,12 +90,23 @@ class LiveView:
         agent = "quadrotor" if agents.shape[-1] == 13 else "double_integrator"
         summary = dict(self._summary or {})
         summary.setdefault("status", "running")
-        summary["model"] = {"dim": d, "agent": agent, "num_agents": b, **(summary.get("model") or {})}
+        summary["model"] = {
+            "dim": d,
+            "agent": agent,
+            "num_agents": b,
+            **(summary.get("model") or {}),
+        }
         hist = np.array([(v, c) for _, v, c in history], dtype=np.float64).reshape(-1, 2)
         return RunData(
-            source="live", summary=summary, t=np.arange(n) * self.dt, load_states=load,
-            load_controls=np.zeros((n - 1, 0)), agent_states=agents, agent_controls=np.zeros((b, n - 1, 0)),
-            violation_history=hist[:, 0], cost_history=hist[:, 1],
+            source="live",
+            summary=summary,
+            t=np.arange(n) * self.dt,
+            load_states=load,
+            load_controls=np.zeros((n - 1, 0)),
+            agent_states=agents,
+            agent_controls=np.zeros((b, n - 1, 0)),
+            violation_history=hist[:, 0],
+            cost_history=hist[:, 1],
         )
 
     def _draw_loop(self) -> None:
@@ -123,7 +141,9 @@ class LiveView:
         else:
             self.plot.data = data
         _, viol, cost = history[-1]
-        self.status.content = f"**Outer iteration {iteration}**  \nmax violation {viol:.3g}, cost {cost:.6g}"
+        self.status.content = (
+            f"**Outer iteration {iteration}**  \nmax violation {viol:.3g}, cost {cost:.6g}"
+        )
         with self._drawn:
             self.drawn_iteration = iteration
             self._drawn.notify_all()

@@ -11,7 +11,8 @@ import viser
 from .data import RunData
 
 TEAM_COLORS = np.array(
-    [(230, 20, 20), (20, 60, 235), (10, 170, 40), (245, 130, 0), (190, 0, 200), (0, 180, 200)], dtype=np.uint8
+    [(230, 20, 20), (20, 60, 235), (10, 170, 40), (245, 130, 0), (190, 0, 200), (0, 180, 200)],
+    dtype=np.uint8,
 )
 LOAD_COLOR = (35, 35, 35)
 CABLE_COLOR = (90, 90, 90)
@@ -29,7 +30,9 @@ def team_colors(b: int) -> np.ndarray:
     if b <= len(TEAM_COLORS):
         return TEAM_COLORS[:b].copy()
     hues = np.arange(b) / b
-    return np.array([[round(255 * c) for c in colorsys.hsv_to_rgb(h, 1.0, 0.9)] for h in hues], dtype=np.uint8)
+    return np.array(
+        [[round(255 * c) for c in colorsys.hsv_to_rgb(h, 1.0, 0.9)] for h in hues], dtype=np.uint8
+    )
 
 
 def lift3(p: np.ndarray) -> np.ndarray:
@@ -152,7 +155,9 @@ def scene_state_at(run: RunData, time_index: float, iterate: int | None = None) 
         k = int(np.clip(np.floor(time_index), 0, run.tensions.shape[1] - 1))
         tensions = run.tensions[:, k]
         colors = tension_colors(tensions, float(np.nanmax(np.abs(run.tensions))))
-    return SceneState(load_position, positions, wxyz, cables, colors, tensions, load_path, agent_paths)
+    return SceneState(
+        load_position, positions, wxyz, cables, colors, tensions, load_path, agent_paths
+    )
 
 
 def time_index_of(run: RunData, time_s: float) -> float:
@@ -161,15 +166,31 @@ def time_index_of(run: RunData, time_s: float) -> float:
 
 
 def _box(center: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    corners = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], dtype=np.float64)
+    corners = np.array(
+        [[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], dtype=np.float64
+    )
     faces = np.array(
-        [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
     )
     return center + corners * half, faces
 
 
-def _disc(center: np.ndarray, radius: float, half_height: float, segments: int = 16) -> tuple[np.ndarray, np.ndarray]:
+def _disc(
+    center: np.ndarray, radius: float, half_height: float, segments: int = 16
+) -> tuple[np.ndarray, np.ndarray]:
     ang = 2 * np.pi * np.arange(segments) / segments
     ring = np.stack([radius * np.cos(ang), radius * np.sin(ang), np.zeros(segments)], -1)
     top, bot = ring + [0, 0, half_height], ring - [0, 0, half_height]
@@ -178,7 +199,12 @@ def _disc(center: np.ndarray, radius: float, half_height: float, segments: int =
     faces = []
     for i in range(segments):
         j = (i + 1) % segments
-        faces += [[ct, i, j], [cb, segments + j, segments + i], [i, segments + i, segments + j], [i, segments + j, j]]
+        faces += [
+            [ct, i, j],
+            [cb, segments + j, segments + i],
+            [i, segments + i, segments + j],
+            [i, segments + j, j],
+        ]
     return verts, np.array(faces)
 
 
@@ -232,7 +258,9 @@ def scene_bounds(runs: list[RunData]) -> tuple[np.ndarray, np.ndarray]:
     return allp.min(0), allp.max(0)
 
 
-def frame_camera(server: viser.ViserServer, lo: np.ndarray, hi: np.ndarray, panel_shift: float = 0.12) -> None:
+def frame_camera(
+    server: viser.ViserServer, lo: np.ndarray, hi: np.ndarray, panel_shift: float = 0.12
+) -> None:
     """Point the initial camera at the box ``lo``..``hi`` from the front-left, above; ``panel_shift``
     (fraction of the box) moves the view right so the scene stays clear of the GUI panel."""
     center = 0.5 * (lo + hi)
@@ -257,8 +285,12 @@ class RunScene:
         floor = min(0.0, float(lo[2]) - LOAD_RADIUS)
         span = hi - lo
         self.grid = scn.add_grid(
-            f"{root}/floor", width=float(span[0]) + 6, height=float(span[1]) + 6,
-            position=(float(lo[0] + hi[0]) / 2, float(lo[1] + hi[1]) / 2, floor), cell_size=0.5, section_size=1.0,
+            f"{root}/floor",
+            width=float(span[0]) + 6,
+            height=float(span[1]) + 6,
+            position=(float(lo[0] + hi[0]) / 2, float(lo[1] + hi[1]) / 2, floor),
+            cell_size=0.5,
+            section_size=1.0,
         )
         state = scene_state_at(run, 0)
         self._add_markers(state)
@@ -268,14 +300,18 @@ class RunScene:
         )
         self.agent_paths = [
             scn.add_spline_catmull_rom(
-                f"{root}/paths/agent{i}", points=state.agent_paths[i], color=tuple(int(c) for c in self.colors[i]),
+                f"{root}/paths/agent{i}",
+                points=state.agent_paths[i],
+                color=tuple(int(c) for c in self.colors[i]),
                 thickness=0.015,
             )
             for i in range(b)
         ]
         self.load = scn.add_icosphere(f"{root}/load", radius=LOAD_RADIUS, color=LOAD_COLOR)
         self.cables = scn.add_line_segments(
-            f"{root}/cables", points=state.cable_points, colors=np.repeat(state.cable_colors[:, None], 2, 1),
+            f"{root}/cables",
+            points=state.cable_points,
+            colors=np.repeat(state.cable_colors[:, None], 2, 1),
             thickness=0.02,
         )
         verts, faces = agent_mesh(run)
@@ -283,7 +319,11 @@ class RunScene:
         for i in range(b):
             self.agent_frames.append(scn.add_frame(f"{root}/agents/{i}", show_axes=False))
             scn.add_mesh_simple(
-                f"{root}/agents/{i}/body", verts, faces, color=tuple(int(c) for c in self.colors[i]), flat_shading=True,
+                f"{root}/agents/{i}/body",
+                verts,
+                faces,
+                color=tuple(int(c) for c in self.colors[i]),
+                flat_shading=True,
                 side="double",
             )
         self.time_index = 0.0
@@ -294,11 +334,26 @@ class RunScene:
         scn, root = self.server.scene, self.root
         start = self.run.summary.get("load_start")
         goal = self.run.summary.get("load_goal")
-        start = lift3(np.asarray(start, float)[: self.run.dim]) if start is not None else state.load_path[0]
-        goal = lift3(np.asarray(goal, float)[: self.run.dim]) if goal is not None else state.load_path[-1]
+        start = (
+            lift3(np.asarray(start, float)[: self.run.dim])
+            if start is not None
+            else state.load_path[0]
+        )
+        goal = (
+            lift3(np.asarray(goal, float)[: self.run.dim])
+            if goal is not None
+            else state.load_path[-1]
+        )
         for name, pos, color in (("start", start, (120, 200, 120)), ("goal", goal, (255, 200, 0))):
-            scn.add_icosphere(f"{root}/markers/{name}", radius=LOAD_RADIUS * 1.6, color=color, opacity=0.35,
-                              position=pos, cast_shadow=False, receive_shadow=False)
+            scn.add_icosphere(
+                f"{root}/markers/{name}",
+                radius=LOAD_RADIUS * 1.6,
+                color=color,
+                opacity=0.35,
+                position=pos,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
             scn.add_label(f"{root}/markers/{name}_label", name, position=pos + [0, 0, 0.45])
 
     def _add_obstacles(self, lo: np.ndarray, hi: np.ndarray, floor: float) -> None:
@@ -311,14 +366,24 @@ class RunScene:
             else:  # horizontal_cylinder, axis along y: rotate the cylinder's z axis onto y
                 pos, h = (obs["x"], float(lo[1] + hi[1]) / 2, obs["z"]), length
                 wxyz = np.array([np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0])
-            scn.add_cylinder(f"{root}/obstacles/{i}", radius=float(obs["radius"]), height=h, color=OBSTACLE_COLOR,
-                             opacity=0.55, position=pos, wxyz=wxyz, cast_shadow=False)
+            scn.add_cylinder(
+                f"{root}/obstacles/{i}",
+                radius=float(obs["radius"]),
+                height=h,
+                color=OBSTACLE_COLOR,
+                opacity=0.55,
+                position=pos,
+                wxyz=wxyz,
+                cast_shadow=False,
+            )
 
     def set_visible(self, visible: bool) -> None:
         """Show or hide every node of this run."""
         self.root_frame.visible = visible
 
-    def show(self, time_index: float, iterate: int | None = None, force_paths: bool = False) -> SceneState:
+    def show(
+        self, time_index: float, iterate: int | None = None, force_paths: bool = False
+    ) -> SceneState:
         """Pose bodies and cables at knot ``time_index``; redraw the splines when ``iterate`` changes."""
         state = scene_state_at(self.run, time_index, iterate)
         with self.server.atomic():
@@ -346,7 +411,11 @@ class GridScene:
     line-segment node for all cables and a spline per load path."""
 
     def __init__(
-        self, server: viser.ViserServer, runs: list[RunData], root: str = "/grid", gap: float = 2.0,
+        self,
+        server: viser.ViserServer,
+        runs: list[RunData],
+        root: str = "/grid",
+        gap: float = 2.0,
         quad_scale: float = 2.0,
     ) -> None:
         self.server, self.runs = server, runs
@@ -355,7 +424,8 @@ class GridScene:
         cell = hi - lo + gap
         cols = max(1, min(len(runs), int(np.ceil(np.sqrt(len(runs) * cell[1] / cell[0])))))
         self.offsets = np.array(
-            [[(j % cols) * cell[0], -(j // cols) * cell[1], 0.0] for j in range(len(runs))], dtype=np.float64
+            [[(j % cols) * cell[0], -(j // cols) * cell[1], 0.0] for j in range(len(runs))],
+            dtype=np.float64,
         )
         self.lo = lo + np.array([0.0, self.offsets[:, 1].min(), 0.0])
         self.hi = hi + np.array([self.offsets[:, 0].max(), 0.0, 0.0])
@@ -364,25 +434,54 @@ class GridScene:
         colors = np.concatenate([team_colors(b) for b in counts])
         scn = server.scene
         span = self.hi - self.lo
-        scn.add_grid(f"{root}/floor", width=float(span[0]) + 6, height=float(span[1]) + 6,
-                     position=(float(self.lo[0] + self.hi[0]) / 2, float(self.lo[1] + self.hi[1]) / 2,
-                               min(0.0, float(lo[2]) - LOAD_RADIUS)))
+        scn.add_grid(
+            f"{root}/floor",
+            width=float(span[0]) + 6,
+            height=float(span[1]) + 6,
+            position=(
+                float(self.lo[0] + self.hi[0]) / 2,
+                float(self.lo[1] + self.hi[1]) / 2,
+                min(0.0, float(lo[2]) - LOAD_RADIUS),
+            ),
+        )
         states = self._states(0.0)
         for j, (run, state) in enumerate(zip(runs, states)):
-            scn.add_spline_catmull_rom(f"{root}/paths/{j}", points=state.load_path + self.offsets[j],
-                                       color=LOAD_PATH_COLOR, thickness=0.03)
-            scn.add_label(f"{root}/labels/{j}", f"#{j} {run.summary.get('status', '')}",
-                          position=state.load_path[0] + self.offsets[j] + [0, 0, -0.5])
+            scn.add_spline_catmull_rom(
+                f"{root}/paths/{j}",
+                points=state.load_path + self.offsets[j],
+                color=LOAD_PATH_COLOR,
+                thickness=0.03,
+            )
+            scn.add_label(
+                f"{root}/labels/{j}",
+                f"#{j} {run.summary.get('status', '')}",
+                position=state.load_path[0] + self.offsets[j] + [0, 0, -0.5],
+            )
         qv, qf = agent_mesh(runs[0])
         pos, wxyz, load_pos, cables = self._pack(states)
-        self.quads = scn.add_batched_meshes_simple(f"{root}/quads", qv, qf, batched_wxyzs=wxyz,
-                                                   batched_positions=pos, batched_colors=colors, flat_shading=True,
-                                                   batched_scales=np.full(len(pos), quad_scale), side="double")
+        self.quads = scn.add_batched_meshes_simple(
+            f"{root}/quads",
+            qv,
+            qf,
+            batched_wxyzs=wxyz,
+            batched_positions=pos,
+            batched_colors=colors,
+            flat_shading=True,
+            batched_scales=np.full(len(pos), quad_scale),
+            side="double",
+        )
         sv, sf = sphere_mesh(LOAD_RADIUS)
-        self.loads = scn.add_batched_meshes_simple(f"{root}/loads", sv, sf,
-                                                   batched_wxyzs=np.tile(IDENTITY_WXYZ, (len(runs), 1)),
-                                                   batched_positions=load_pos, batched_colors=LOAD_COLOR)
-        self.cables = scn.add_line_segments(f"{root}/cables", points=cables, colors=CABLE_COLOR, thickness=0.02)
+        self.loads = scn.add_batched_meshes_simple(
+            f"{root}/loads",
+            sv,
+            sf,
+            batched_wxyzs=np.tile(IDENTITY_WXYZ, (len(runs), 1)),
+            batched_positions=load_pos,
+            batched_colors=LOAD_COLOR,
+        )
+        self.cables = scn.add_line_segments(
+            f"{root}/cables", points=cables, colors=CABLE_COLOR, thickness=0.02
+        )
 
     def _states(self, time_s: float) -> list[SceneState]:
         return [scene_state_at(r, time_index_of(r, time_s)) for r in self.runs]

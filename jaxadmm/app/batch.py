@@ -1,7 +1,7 @@
 """Batch experiments: many sampled formations solved by one compiled, vmapped ADMM solve.
 
     import jaxadmm
-    from jaxadmm import batch
+    from jaxadmm.app import batch
     config = jaxadmm.load_config("configs/r19_3quad.toml", batch.TUNED + batch.BATCH_CAPS +
                                  ["batch.radius=[0.8, 1.1]", "batch.load_mass=[0.5, 1.5]"])
     result = batch.solve_batch(config, num=256, seed=0)      # -> BatchResult
@@ -73,7 +73,7 @@ built with `jax.make_array_from_callback`, results are gathered with
 
     # on host 0 (10.0.0.1); then the same on host 1 with process_id=1
     python -c "import jax; jax.distributed.initialize('10.0.0.1:8476', num_processes=2, \\
-        process_id=0); from jaxadmm.cli import main; raise SystemExit(main(['batch', \\
+        process_id=0); from jaxadmm.app.cli import main; raise SystemExit(main(['batch', \\
         'configs/r19_3quad.toml', '--num', '1024', '--out', 'runs/batch1024']))"
 
 (On SLURM, Cloud TPU and similar clusters `jax.distributed.initialize()` needs no arguments.)
@@ -94,15 +94,22 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxadmm import admm, io, solver
-from jaxadmm import team as tm
-from jaxadmm.config import BATCH_RANGES, BATCH_SCHEDULERS, Config, ConfigError, from_dict
-from jaxadmm.status import Status
+from jaxadmm.app import build
+from jaxadmm.app import results as io
+from jaxadmm.app import solve as solver
+from jaxadmm.app.config import BATCH_RANGES, BATCH_SCHEDULERS, Config, ConfigError, from_dict
+from jaxadmm.core.status import Status
+from jaxadmm.team import admm
 
 # the ADMM schedule of the batch experiments (overrides; the shipped configs keep R19's)
-TUNED = ["solver.penalty_initial=1e-4", "solver.penalty_scaling=3", "solver.penalty_max=1e4",
-         "solver.inner_cost_tolerance=1e-6", "solver.constraint_tolerance=1e-4",
-         "solver.max_outer_iterations=100"]
+TUNED = [
+    "solver.penalty_initial=1e-4",
+    "solver.penalty_scaling=3",
+    "solver.penalty_max=1e4",
+    "solver.inner_cost_tolerance=1e-6",
+    "solver.constraint_tolerance=1e-4",
+    "solver.max_outer_iterations=100",
+]
 # small fixed inner caps: under vmap every lane waits for the slowest inner solve
 BATCH_CAPS = ["solver.inner_max_iterations=20", "solver.inner_first_max_iterations=50"]
 
@@ -113,11 +120,13 @@ MESH_AXIS = "problems"
 
 # --- sampling ------------------------------------------------------------------------------
 
+
 def _base_goal(config: Config):
     fm, d = config.formation, config.problem["dim"]
     start = np.zeros(d) if fm["load_start"] is None else np.array(fm["load_start"], float)
-    goal = start + np.eye(d)[0] * 10.0 if fm["load_goal"] is None \
-        else np.array(fm["load_goal"], float)
+    goal = (
+        start + np.eye(d)[0] * 10.0 if fm["load_goal"] is None else np.array(fm["load_goal"], float)
+    )
     return start, goal
 
 
@@ -146,8 +155,10 @@ def sample_formations(config: Config, num: int, seed: int | None = None) -> dict
 
     start, goal = _base_goal(config)
     delta = goal - start
-    out = {"radius": draw("radius", fm["radius"]),
-           "azimuth_offset": draw("azimuth_offset", fm["azimuth_offset"])}
+    out = {
+        "radius": draw("radius", fm["radius"]),
+        "azimuth_offset": draw("azimuth_offset", fm["azimuth_offset"]),
+    }
     if bt["cable_length"] is not None:
         out["cable_length"] = draw("cable_length", 0.0)
         out["height"] = np.sqrt(out["cable_length"] ** 2 - out["radius"] ** 2)
@@ -158,9 +169,14 @@ def sample_formations(config: Config, num: int, seed: int | None = None) -> dict
     if d == 3:
         out["goal_distance"] = draw("goal_distance", math.hypot(delta[0], delta[1]))
         out["goal_heading"] = draw("goal_heading", math.atan2(delta[1], delta[0]))
-        disp = np.stack([out["goal_distance"] * np.cos(out["goal_heading"]),
-                         out["goal_distance"] * np.sin(out["goal_heading"]),
-                         np.full(num, delta[2])], axis=1)
+        disp = np.stack(
+            [
+                out["goal_distance"] * np.cos(out["goal_heading"]),
+                out["goal_distance"] * np.sin(out["goal_heading"]),
+                np.full(num, delta[2]),
+            ],
+            axis=1,
+        )
     else:
         out["goal_distance"] = draw("goal_distance", delta[0])
         disp = np.stack([out["goal_distance"], np.full(num, delta[1])], axis=1)
@@ -176,24 +192,30 @@ def problem_configs(config: Config, samples: dict) -> list[Config]:
     num = samples["radius"].shape[0]
     out = []
     for i in range(num):
-        formation = {"radius": float(samples["radius"][i]),
-                     "height": float(samples["height"][i]),
-                     "azimuth_offset": float(samples["azimuth_offset"][i]),
-                     "cable_length": None,  # from radius and height
-                     "load_start": samples["load_start"][i].tolist(),
-                     "load_goal": samples["load_goal"][i].tolist()}
+        formation = {
+            "radius": float(samples["radius"][i]),
+            "height": float(samples["height"][i]),
+            "azimuth_offset": float(samples["azimuth_offset"][i]),
+            "cable_length": None,  # from radius and height
+            "load_start": samples["load_start"][i].tolist(),
+            "load_goal": samples["load_goal"][i].tolist(),
+        }
         mass = samples["agent_mass"][i]
         try:
-            out.append(config.replace(formation=formation,
-                                      load={"mass": float(samples["load_mass"][i])},
-                                      agent={"mass": mass.tolist() if mass.ndim else
-                                             float(mass)}))
+            out.append(
+                config.replace(
+                    formation=formation,
+                    load={"mass": float(samples["load_mass"][i])},
+                    agent={"mass": mass.tolist() if mass.ndim else float(mass)},
+                )
+            )
         except ConfigError as e:
             raise ConfigError(f"{e} (sampled problem {i})") from None
     return out
 
 
 # --- solving -------------------------------------------------------------------------------
+
 
 @dataclasses.dataclass
 class BatchResult:
@@ -252,14 +274,21 @@ class BatchResult:
             problems.append(entry)
         return {
             "problems": problems,
-            "num_problems": self.num_problems, "num_converged": self.num_converged,
-            "success_rate": self.success_rate, "solve_time_s": self.solve_time_s,
+            "num_problems": self.num_problems,
+            "num_converged": self.num_converged,
+            "success_rate": self.success_rate,
+            "solve_time_s": self.solve_time_s,
             "problems_per_second": self.problems_per_second,
-            "compile_time_s": self.compile_time_s, "build_time_s": self.build_time_s,
-            "chunk_size": self.chunk_size, "scheduler": self.scheduler,
-            "lane_iterations": self.lane_iterations, "lane_utilisation": self.lane_utilisation,
-            "devices": self.devices, "method": self.method,
-            "seed": self.seed, "config": self.config.name,
+            "compile_time_s": self.compile_time_s,
+            "build_time_s": self.build_time_s,
+            "chunk_size": self.chunk_size,
+            "scheduler": self.scheduler,
+            "lane_iterations": self.lane_iterations,
+            "lane_utilisation": self.lane_utilisation,
+            "devices": self.devices,
+            "method": self.method,
+            "seed": self.seed,
+            "config": self.config.name,
             "ranges": {k: self.config.batch[k] for k in BATCH_RANGES},
         }
 
@@ -273,13 +302,14 @@ class BatchResult:
             parts = [p[key] for p in per]
             if key.endswith("_history") or key.startswith("iterate_"):
                 K = max(a.shape[0] for a in parts)
-                parts = [np.concatenate([a, np.full((K - a.shape[0],) + a.shape[1:], np.nan)])
-                         for a in parts]
+                parts = [
+                    np.concatenate([a, np.full((K - a.shape[0],) + a.shape[1:], np.nan)])
+                    for a in parts
+                ]
             out[key] = np.stack(parts)
         out["status"] = np.array([s.status_code for s in self.solutions], np.int32)
         out["converged"] = np.array([s.converged for s in self.solutions])
-        out["outer_iterations"] = np.array([s.outer_iterations for s in self.solutions],
-                                           np.int32)
+        out["outer_iterations"] = np.array([s.outer_iterations for s in self.solutions], np.int32)
         out["cost"] = np.array([s.cost for s in self.solutions])
         out["max_violation"] = np.array([s.max_violation for s in self.solutions])
         for k, v in self.samples.items():
@@ -294,8 +324,10 @@ def resolve_devices(devices=None) -> list:
         return list(avail)
     if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
         if not 1 <= devices <= len(avail):
-            raise ConfigError(f"--devices: must be between 1 and {len(avail)} (the devices "
-                              f"JAX sees), got {devices}")
+            raise ConfigError(
+                f"--devices: must be between 1 and {len(avail)} (the devices "
+                f"JAX sees), got {devices}"
+            )
         return list(avail[:devices])
     devices = list(devices)
     if not devices:
@@ -333,10 +365,14 @@ def lane_functions(team, static: tuple):
     place(states, data, new_states, new_data, mask, src) -> lanes j with mask[j] take row
     src[j] of the new states and data."""
     st = dict(static)
-    init_kw = dict(max_outer_iterations=st["max_outer_iterations"],
-                   store_iterates=st["store_iterates"], presolve=st["presolve"])
-    step_kw = dict(order=st["order"], schedule=st["schedule"],
-                   inner_max_iterations=st["inner_max_iterations"])
+    init_kw = dict(
+        max_outer_iterations=st["max_outer_iterations"],
+        store_iterates=st["store_iterates"],
+        presolve=st["presolve"],
+    )
+    step_kw = dict(
+        order=st["order"], schedule=st["schedule"], inner_max_iterations=st["inner_max_iterations"]
+    )
 
     def init_one(data, UL0, UA0, settings):
         return admm.init(team, data, UL0, UA0, settings, **init_kw)
@@ -359,10 +395,12 @@ def lane_functions(team, static: tuple):
 
         return jax.tree.map(take, (new_states, new_data), (states, data))
 
-    return dict(start=jax.jit(jax.vmap(start_one, in_axes=(0, 0, 0, None))),
-                advance=jax.jit(jax.vmap(advance_one, in_axes=(0, 0, None, None))),
-                finish=jax.jit(jax.vmap(lambda data, s: admm.finish(team, data, s))),
-                place=jax.jit(place))
+    return dict(
+        start=jax.jit(jax.vmap(start_one, in_axes=(0, 0, 0, None))),
+        advance=jax.jit(jax.vmap(advance_one, in_axes=(0, 0, None, None))),
+        finish=jax.jit(jax.vmap(lambda data, s: admm.finish(team, data, s))),
+        place=jax.jit(place),
+    )
 
 
 def _stack(trees):
@@ -392,9 +430,16 @@ def _to_host(tree):
     return jax.tree.map(np.asarray, tree)
 
 
-def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: int | None = None,
-                devices=None, progress: bool = True, method: str | None = None,
-                scheduler: str | None = None) -> BatchResult:
+def solve_batch(
+    config: Config,
+    num: int,
+    seed: int | None = None,
+    chunk_size: int | None = None,
+    devices=None,
+    progress: bool = True,
+    method: str | None = None,
+    scheduler: str | None = None,
+) -> BatchResult:
     """Sample `num` formations (`sample_formations`) and solve them all with one compiled,
     vmapped ADMM solve over `chunk_size` lanes, sharded over `devices` (module docstring).
 
@@ -402,40 +447,56 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
     method: "admm" or "admm-parallel" (default config.solver.method; the joint solver is not
     batched). scheduler: "chunks", "refill" or "loop" (default config.batch["scheduler"]).
     progress: a tqdm bar over the problems (on stderr).
-    Raises ConfigError (one line) for bad input before anything is compiled.
+    Raises ConfigError (one line) for bad input before anything is compiled. Runs in the
+    precision of problem.dtype (`build.precision`).
     """
+    with build.precision(config):
+        return _solve_batch(config, num, seed, chunk_size, devices, progress, method, scheduler)
+
+
+def _solve_batch(config, num, seed, chunk_size, devices, progress, method, scheduler):
     t_build0 = time.perf_counter()
     config = from_dict(config.to_dict(), config.source, config.name)
     method = method or config.solver["method"]
     if method not in ("admm", "admm-parallel"):
-        raise ConfigError(f"{config.source}: solver.method: batches solve with admm or "
-                          f"admm-parallel, got {method!r}")
+        raise ConfigError(
+            f"{config.source}: solver.method: batches solve with admm or "
+            f"admm-parallel, got {method!r}"
+        )
     scheduler = scheduler or config.batch["scheduler"]
     if scheduler not in BATCH_SCHEDULERS:
-        raise ConfigError(f"{config.source}: batch.scheduler: must be one of "
-                          f"{', '.join(BATCH_SCHEDULERS)}, got {scheduler!r}")
+        raise ConfigError(
+            f"{config.source}: batch.scheduler: must be one of "
+            f"{', '.join(BATCH_SCHEDULERS)}, got {scheduler!r}"
+        )
     chunk_size = config.batch["chunk_size"] if chunk_size is None else chunk_size
-    if not isinstance(chunk_size, (int, np.integer)) or isinstance(chunk_size, bool) \
-            or chunk_size < 1:
-        raise ConfigError(f"{config.source}: --chunk: must be a positive integer, got "
-                          f"{chunk_size!r}")
+    if (
+        not isinstance(chunk_size, (int, np.integer))
+        or isinstance(chunk_size, bool)
+        or chunk_size < 1
+    ):
+        raise ConfigError(
+            f"{config.source}: --chunk: must be a positive integer, got {chunk_size!r}"
+        )
     devs = resolve_devices(devices)
     if scheduler == "loop" and (len(devs) > 1 or jax.process_count() > 1):
-        raise ConfigError(f"{config.source}: batch.scheduler: 'loop' runs on one device of "
-                          f"one host; use 'chunks' or 'refill' to shard over {len(devs)}")
+        raise ConfigError(
+            f"{config.source}: batch.scheduler: 'loop' runs on one device of "
+            f"one host; use 'chunks' or 'refill' to shard over {len(devs)}"
+        )
     seed = config.batch["seed"] if seed is None else seed
     samples = sample_formations(config, num, seed)
     configs = problem_configs(config, samples)
     C = chunk_shape(num, chunk_size, len(devs))
     settings = solver.admm_settings(config)
     static = solver.admm_static(config, method, progress=False)
-    team = tm.from_config(configs[0])[0]
+    team = build.from_config(configs[0])[0]
     put = _placer(devs)
     clock = {"build": time.perf_counter() - t_build0, "compile": 0.0, "solve": 0.0}
 
     def problem(i):
         """Host inputs (data, UL0, UA0) of problem i."""
-        t, data, guess = tm.from_config(configs[i])
+        t, data, guess = build.from_config(configs[i])
         if t != team:  # only numbers may differ between the problems of a batch
             raise ConfigError(f"{config.source}: sampled problems differ in structure")
         return data, np.asarray(guess.UL), np.asarray(guess.UA)
@@ -461,8 +522,13 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
         # XLA may lay out an output differently from how the compiled consumer expects it
         # (replicated instead of split over the devices): move such arrays, without copies
         # when they already agree
-        args = jax.tree.map(lambda a, sh: jax.device_put(a, sh) if isinstance(a, jax.Array)
-                            and a.sharding != sh else a, args, fn.input_shardings[0])
+        args = jax.tree.map(
+            lambda a, sh: (
+                jax.device_put(a, sh) if isinstance(a, jax.Array) and a.sharding != sh else a
+            ),
+            args,
+            fn.input_shardings[0],
+        )
         out = jax.block_until_ready(fn(*args))
         clock["solve"] += time.perf_counter() - t0
         return out
@@ -476,26 +542,57 @@ def solve_batch(config: Config, num: int, seed: int | None = None, chunk_size: i
     lanes: list = [None] * num
     try:
         if scheduler == "chunks":
-            lane_iterations = _run_chunks(team, static, settings, num, C, group, call, lanes,
-                                          bar)
+            lane_iterations = _run_chunks(team, static, settings, num, C, group, call, lanes, bar)
         elif scheduler == "loop":
-            lane_iterations = _run_loop(team, static, settings, num, problem,
-                                        config.batch["threads"] or os.cpu_count() or 1, put,
-                                        clock, lanes, bar)
+            lane_iterations = _run_loop(
+                team,
+                static,
+                settings,
+                num,
+                problem,
+                config.batch["threads"] or os.cpu_count() or 1,
+                put,
+                clock,
+                lanes,
+                bar,
+            )
         else:
-            lane_iterations = _run_refill(team, static, settings, config.batch["refill_every"],
-                                          num, C, len(devs), group, put, call, lanes, bar)
+            lane_iterations = _run_refill(
+                team,
+                static,
+                settings,
+                config.batch["refill_every"],
+                num,
+                C,
+                len(devs),
+                group,
+                put,
+                call,
+                lanes,
+                bar,
+            )
     finally:
         if bar is not None:
             bar.close()
     share = clock["solve"] / num
-    results = [solver.admm_solution(configs[i], method, lanes[i], share, clock["compile"])
-               for i in range(num)]
-    return BatchResult(config=config, method=method, seed=int(seed), samples=samples,
-                       solutions=results, compile_time_s=clock["compile"],
-                       solve_time_s=clock["solve"], build_time_s=clock["build"], chunk_size=C,
-                       devices=len(devs), scheduler=scheduler,
-                       lane_iterations=lane_iterations)
+    results = [
+        solver.admm_solution(configs[i], method, lanes[i], share, clock["compile"])
+        for i in range(num)
+    ]
+    return BatchResult(
+        config=config,
+        method=method,
+        seed=int(seed),
+        samples=samples,
+        solutions=results,
+        compile_time_s=clock["compile"],
+        solve_time_s=clock["solve"],
+        build_time_s=clock["build"],
+        chunk_size=C,
+        devices=len(devs),
+        scheduler=scheduler,
+        lane_iterations=lane_iterations,
+    )
 
 
 def _lane(tree, j):
@@ -564,9 +661,9 @@ def _run_refill(team, static, settings, refill_every, num, C, K, group, put, cal
         return call(fns["start"], data, UL, UA, settings), data, idx
 
     states, data, idx = next_group()
-    held = np.full(C, -1)          # problem index of each lane, -1: idle
-    held[:len(idx)] = idx
-    buffer = None                  # (states, data, problems, next row) started ahead
+    held = np.full(C, -1)  # problem index of each lane, -1: idle
+    held[: len(idx)] = idx
+    buffer = None  # (states, data, problems, next row) started ahead
 
     def waiting():  # problems not yet in a lane
         return bool(pending) or (buffer is not None and buffer[3] < len(buffer[2]))
@@ -592,7 +689,7 @@ def _run_refill(team, static, settings, refill_every, num, C, K, group, put, cal
             mask[free[:k]] = True
             src[free[:k]] = np.arange(row, row + k)
             states, data = call(fns["place"], states, data, new_states, new_data, mask, src)
-            held[free[:k]] = idx[row:row + k]
+            held[free[:k]] = idx[row : row + k]
             buffer = (new_states, new_data, idx, row + k)
             free = free[k:]
         busy = np.flatnonzero(held >= 0)
@@ -609,19 +706,22 @@ def _run_refill(team, static, settings, refill_every, num, C, K, group, put, cal
 
 # --- files ---------------------------------------------------------------------------------
 
+
 def check_writable(directory, force: bool = False) -> pathlib.Path:
     """As `io.check_writable`, for the batch files. Raises io.OutputExistsError."""
     directory = pathlib.Path(directory)
     io.check_writable(directory, force=True)
     existing = [n for n in BATCH_FILES if (directory / n).exists()]
     if existing and not force:
-        raise io.OutputExistsError(f"{directory}: already holds {', '.join(existing)} "
-                                   "(use --force to overwrite)")
+        raise io.OutputExistsError(
+            f"{directory}: already holds {', '.join(existing)} (use --force to overwrite)"
+        )
     return directory
 
 
-def save_batch(result: BatchResult, directory, force: bool = False,
-               figures: bool = True) -> pathlib.Path:
+def save_batch(
+    result: BatchResult, directory, force: bool = False, figures: bool = True
+) -> pathlib.Path:
     """Write batch.npz, batch_summary.json and the figures (batch_success.png: success against
     each sampled parameter; batch_iterations.png: histogram of outer iterations), each file
     atomically; batch_summary.json last (an old one is removed first), so it marks a complete
@@ -677,7 +777,7 @@ def save_figures(result: BatchResult, directory) -> None:
         ax.set_ylim(-0.1, 1.1)
         ax.set_xlabel(key)
         ax.grid(alpha=0.3)
-    for ax in axes.ravel()[len(params):]:
+    for ax in axes.ravel()[len(params) :]:
         ax.axis("off")
     axes[0, 0].set_ylabel("converged")
     axes[0, 0].legend(fontsize=7)
@@ -687,8 +787,13 @@ def save_figures(result: BatchResult, directory) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     its = np.array([s.outer_iterations for s in result.solutions])
     bins = np.arange(0, its.max() + 2) - 0.5 if its.max() < 60 else 30
-    ax.hist([its[ok == 1], its[ok == 0]], bins=bins, stacked=True,
-            label=["converged", "not converged"], color=["tab:green", "tab:red"])
+    ax.hist(
+        [its[ok == 1], its[ok == 0]],
+        bins=bins,
+        stacked=True,
+        label=["converged", "not converged"],
+        color=["tab:green", "tab:red"],
+    )
     ax.set_xlabel("outer iterations")
     ax.set_ylabel("problems")
     ax.legend(fontsize=8)

@@ -23,9 +23,9 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxadmm import constraints as cons
-from jaxadmm import ilqr
-from jaxadmm.status import Status
+from jaxadmm.core import constraints as cons
+from jaxadmm.core import ilqr
+from jaxadmm.core.status import Status
 
 
 class ALData(NamedTuple):
@@ -47,14 +47,16 @@ class Augmented:
 
     def stage_residual(self, d: ALData, k, x, u):
         b = self.base
-        al = cons.stage_residual(b.stage_eq(d.data, k, x, u), b.stage_ineq(d.data, k, x, u),
-                                 d.lam, d.mu, k)
+        al = cons.stage_residual(
+            b.stage_eq(d.data, k, x, u), b.stage_ineq(d.data, k, x, u), d.lam, d.mu, k
+        )
         return jnp.concatenate([b.stage_residual(d.data, k, x, u), al])
 
     def terminal_residual(self, d: ALData, x):
         b = self.base
-        al = cons.terminal_residual(b.terminal_eq(d.data, x), b.terminal_ineq(d.data, x),
-                                    d.lam, d.mu)
+        al = cons.terminal_residual(
+            b.terminal_eq(d.data, x), b.terminal_ineq(d.data, x), d.lam, d.mu
+        )
         return jnp.concatenate([b.terminal_residual(d.data, x), al])
 
     def objective_constant(self, d: ALData):
@@ -112,10 +114,19 @@ def base_cost(problem, data, X, U):
     return ilqr.objective(problem, data, X, U)
 
 
-@functools.partial(jax.jit, static_argnames=("problem", "max_outer_iterations",
-                                             "inner_max_iterations"))
-def solve(problem, data, x0, U0, settings: Settings = Settings(), max_outer_iterations: int = 30,
-          inner_max_iterations: int = 100, lam0: cons.ConstraintValues | None = None) -> Solution:
+@functools.partial(
+    jax.jit, static_argnames=("problem", "max_outer_iterations", "inner_max_iterations")
+)
+def solve(
+    problem,
+    data,
+    x0,
+    U0,
+    settings: Settings = Settings(),
+    max_outer_iterations: int = 30,
+    inner_max_iterations: int = 100,
+    lam0: cons.ConstraintValues | None = None,
+) -> Solution:
     """Solve min J s.t. the problem's constraints from the warm start U0: (N-1, nu)."""
     X0 = ilqr.rollout(problem, data, x0, U0)
     c0 = cons.evaluate(problem, data, X0, U0)
@@ -125,22 +136,40 @@ def solve(problem, data, x0, U0, settings: Settings = Settings(), max_outer_iter
     nu, nx = U0.shape[-1], x0.shape[-1]
     hist = jnp.full((max_outer_iterations,), jnp.nan, dtype)
     aug = Augmented(problem)
-    init = _State(X0, U0, jnp.zeros((U0.shape[0], nu, nx), dtype), lam, mu,
-                  cons.max_violation(c0), base_cost(problem, data, X0, U0), jnp.int32(0),
-                  jnp.int32(0), jnp.int32(Status.RUNNING), hist, hist)
+    init = _State(
+        X0,
+        U0,
+        jnp.zeros((U0.shape[0], nu, nx), dtype),
+        lam,
+        mu,
+        cons.max_violation(c0),
+        base_cost(problem, data, X0, U0),
+        jnp.int32(0),
+        jnp.int32(0),
+        jnp.int32(Status.RUNNING),
+        hist,
+        hist,
+    )
 
     def cond(s):
         return (s.status == Status.RUNNING) & (s.outer < max_outer_iterations)
 
     def body(s):
-        inner = ilqr.solve(aug, ALData(data, s.lam, s.mu), x0, s.U, settings.inner,
-                           max_iterations=inner_max_iterations)
+        inner = ilqr.solve(
+            aug,
+            ALData(data, s.lam, s.mu),
+            x0,
+            s.U,
+            settings.inner,
+            max_iterations=inner_max_iterations,
+        )
         c = cons.evaluate(problem, data, inner.X, inner.U)
         violation = cons.max_violation(c)
         cost = base_cost(problem, data, inner.X, inner.U)
         lam = cons.update(s.lam, s.mu, c, settings.lambda_max)
-        mu = jax.tree.map(lambda m: jnp.minimum(m * settings.penalty_scaling,
-                                                settings.penalty_max), s.mu)
+        mu = jax.tree.map(
+            lambda m: jnp.minimum(m * settings.penalty_scaling, settings.penalty_max), s.mu
+        )
         finite = jnp.isfinite(cost) & jnp.isfinite(violation)
         done = (violation <= settings.constraint_tolerance) & (inner.status == Status.CONVERGED)
         status = jnp.where(done, Status.CONVERGED, Status.RUNNING)
@@ -148,15 +177,33 @@ def solve(problem, data, x0, U0, settings: Settings = Settings(), max_outer_iter
         keep = status != Status.NONFINITE  # keep the last finite iterate
         pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)
         return _State(
-            X=pick(inner.X, s.X), U=pick(inner.U, s.U), K=pick(inner.K, s.K),
-            lam=pick(lam, s.lam), mu=pick(mu, s.mu),
-            violation=jnp.where(keep, violation, s.violation), cost=jnp.where(keep, cost, s.cost),
-            outer=s.outer + 1, inner=s.inner + inner.iterations, status=status.astype(jnp.int32),
+            X=pick(inner.X, s.X),
+            U=pick(inner.U, s.U),
+            K=pick(inner.K, s.K),
+            lam=pick(lam, s.lam),
+            mu=pick(mu, s.mu),
+            violation=jnp.where(keep, violation, s.violation),
+            cost=jnp.where(keep, cost, s.cost),
+            outer=s.outer + 1,
+            inner=s.inner + inner.iterations,
+            status=status.astype(jnp.int32),
             violation_history=s.violation_history.at[s.outer].set(violation),
             cost_history=s.cost_history.at[s.outer].set(cost),
         )
 
     s = lax.while_loop(cond, body, init)
     status = jnp.where(s.status == Status.RUNNING, Status.MAX_ITERATIONS, s.status)
-    return Solution(s.X, s.U, s.K, s.cost, s.violation, status.astype(jnp.int32), s.outer,
-                    s.inner, s.lam, s.mu, s.violation_history, s.cost_history)
+    return Solution(
+        s.X,
+        s.U,
+        s.K,
+        s.cost,
+        s.violation,
+        status.astype(jnp.int32),
+        s.outer,
+        s.inner,
+        s.lam,
+        s.mu,
+        s.violation_history,
+        s.cost_history,
+    )

@@ -69,15 +69,25 @@ def evaluate(problem, data, X, U) -> ConstraintValues:
     k = jnp.arange(U.shape[0])
     stage = lambda fn: jax.vmap(lambda k, x, u: fn(data, k, x, u))(k, X[:-1], U)
     return ConstraintValues(
-        eq=stage(problem.stage_eq), ineq=stage(problem.stage_ineq),
-        eq_N=problem.terminal_eq(data, X[-1]), ineq_N=problem.terminal_ineq(data, X[-1]),
+        eq=stage(problem.stage_eq),
+        ineq=stage(problem.stage_ineq),
+        eq_N=problem.terminal_eq(data, X[-1]),
+        ineq_N=problem.terminal_ineq(data, X[-1]),
     )
 
 
 def max_violation(c: ConstraintValues):
     """max over every equality |c| and inequality max(h, 0). -> ()."""
-    return jnp.max(jnp.stack([violation_eq(c.eq), violation_ineq(c.ineq), violation_eq(c.eq_N),
-                              violation_ineq(c.ineq_N)]))
+    return jnp.max(
+        jnp.stack(
+            [
+                violation_eq(c.eq),
+                violation_ineq(c.ineq),
+                violation_eq(c.eq_N),
+                violation_ineq(c.ineq_N),
+            ]
+        )
+    )
 
 
 def like(c: ConstraintValues, value) -> ConstraintValues:
@@ -97,14 +107,16 @@ def update(lam: ConstraintValues, mu: ConstraintValues, c: ConstraintValues, lam
 
 def stage_residual(c_eq, c_ineq, lam: ConstraintValues, mu: ConstraintValues, k):
     """AL residual of knot k's constraints. -> (ne + ni,)."""
-    return jnp.concatenate([eq_residual(c_eq, lam.eq[k], mu.eq[k]),
-                            ineq_residual(c_ineq, lam.ineq[k], mu.ineq[k])])
+    return jnp.concatenate(
+        [eq_residual(c_eq, lam.eq[k], mu.eq[k]), ineq_residual(c_ineq, lam.ineq[k], mu.ineq[k])]
+    )
 
 
 def terminal_residual(c_eq, c_ineq, lam: ConstraintValues, mu: ConstraintValues):
     """AL residual of the terminal constraints. -> (neN + niN,)."""
-    return jnp.concatenate([eq_residual(c_eq, lam.eq_N, mu.eq_N),
-                            ineq_residual(c_ineq, lam.ineq_N, mu.ineq_N)])
+    return jnp.concatenate(
+        [eq_residual(c_eq, lam.eq_N, mu.eq_N), ineq_residual(c_ineq, lam.ineq_N, mu.ineq_N)]
+    )
 
 
 def total_constant(lam: ConstraintValues, mu: ConstraintValues):

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxadmm.io import atomic_write_bytes  # noqa: E402
+from jaxadmm.app.results import atomic_write_bytes  # noqa: E402
 
 
 def _save(fig, path):
@@ -42,10 +42,14 @@ def _obstacles(ax, config, view):
 def trajectories_figure(solution, path):
     """Top (x-y) and side (x-z) views of start, goal, obstacles and every body's path."""
     d = solution.load_states.shape[1] // 2
-    views = [(0, 1, "x [m]", "y [m]", "top"), (0, 2, "x [m]", "z [m]", "side")] if d == 3 \
+    views = (
+        [(0, 1, "x [m]", "y [m]", "top"), (0, 2, "x [m]", "z [m]", "side")]
+        if d == 3
         else [(0, 1, "x [m]", "height [m]", "side")]
-    fig, axes = plt.subplots(len(views), 1, figsize=(7, 3.4 * len(views)), squeeze=False,
-                             constrained_layout=True)
+    )
+    fig, axes = plt.subplots(
+        len(views), 1, figsize=(7, 3.4 * len(views)), squeeze=False, constrained_layout=True
+    )
     colors = plt.cm.tab10.colors
     for ax, (i, j, xl, yl, title) in zip(axes[:, 0], views):
         L = solution.load_states

@@ -22,8 +22,15 @@ import numpy as np
 from numpy.lib.npyio import NpzFile
 
 RESULT_FILES = ("result.npz", "summary.json")
-REQUIRED_ARRAYS = ("t", "load_states", "load_controls", "agent_states", "agent_controls",
-                   "violation_history", "cost_history")
+REQUIRED_ARRAYS = (
+    "t",
+    "load_states",
+    "load_controls",
+    "agent_states",
+    "agent_controls",
+    "violation_history",
+    "cost_history",
+)
 
 
 class OutputExistsError(FileExistsError):
@@ -144,8 +151,9 @@ def check_writable(directory, force: bool = False) -> pathlib.Path:
         raise OutputExistsError(f"{directory}: exists and is not a directory")
     existing = [n for n in RESULT_FILES if (directory / n).exists()]
     if existing and not force:
-        raise OutputExistsError(f"{directory}: already holds {', '.join(existing)} "
-                                "(use --force to overwrite)")
+        raise OutputExistsError(
+            f"{directory}: already holds {', '.join(existing)} (use --force to overwrite)"
+        )
     # the nearest existing ancestor must be a directory we may create entries in
     probe = directory.absolute()
     while not probe.exists():
@@ -176,7 +184,7 @@ def save(solution, directory, force: bool = False, figures: bool = True) -> path
         staged.append(_stage(npz, lambda f: np.savez(f, **arrays)))
         staged.append(_stage(js, lambda f: f.write(_json_bytes(summary))))
         if figures:
-            from jaxadmm import plots
+            from jaxadmm.app import plots
 
             plots.save_figures([solution], directory)
         js.unlink(missing_ok=True)
@@ -222,8 +230,9 @@ def load_result(directory) -> tuple[dict, dict]:
         raise
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
         reason = " ".join(str(e).split()) or type(e).__name__
-        raise ResultFileError(f"{npz}: not a readable result file ({type(e).__name__}: "
-                              f"{reason[:200]})") from None
+        raise ResultFileError(
+            f"{npz}: not a readable result file ({type(e).__name__}: {reason[:200]})"
+        ) from None
     try:
         summary = json.loads(js.read_bytes().decode("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -238,16 +247,27 @@ def load_result(directory) -> tuple[dict, dict]:
             raise ResultFileError(f"{npz}: array {k} is not numeric ({arrays[k].dtype})")
     if not isinstance(summary, dict) or "model" not in summary or "status" not in summary:
         raise ResultFileError(f"{js}: not a jaxadmm summary (no status/model)")
-    ndims = {"t": 1, "load_states": 2, "load_controls": 2, "agent_states": 3,
-             "agent_controls": 3, "violation_history": 1, "cost_history": 1}
+    ndims = {
+        "t": 1,
+        "load_states": 2,
+        "load_controls": 2,
+        "agent_states": 3,
+        "agent_controls": 3,
+        "violation_history": 1,
+        "cost_history": 1,
+    }
     for k, nd in ndims.items():
         if arrays[k].ndim != nd:
-            raise ResultFileError(f"{npz}: array {k} has {arrays[k].ndim} dimensions, "
-                                  f"expected {nd}")
+            raise ResultFileError(
+                f"{npz}: array {k} has {arrays[k].ndim} dimensions, expected {nd}"
+            )
     N = arrays["t"].shape[0]
-    if (arrays["load_states"].shape[0] != N or arrays["agent_states"].shape[1] != N
-            or arrays["load_controls"].shape[0] != N - 1
-            or arrays["agent_controls"].shape[1] != N - 1
-            or arrays["agent_controls"].shape[0] != arrays["agent_states"].shape[0]):
+    if (
+        arrays["load_states"].shape[0] != N
+        or arrays["agent_states"].shape[1] != N
+        or arrays["load_controls"].shape[0] != N - 1
+        or arrays["agent_controls"].shape[1] != N - 1
+        or arrays["agent_controls"].shape[0] != arrays["agent_states"].shape[0]
+    ):
         raise ResultFileError(f"{npz}: state/control arrays disagree with t ({N} knots)")
     return arrays, summary

@@ -13,7 +13,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxadmm import costs, integrators
+from jaxadmm.core import costs, integrators
 from jaxadmm.models import Body, Quadrotor
 
 
@@ -40,8 +40,9 @@ class BodyProblem:
         return 3 if (self.attitude_error and isinstance(self.body, Quadrotor)) else None
 
     def dynamics(self, data: BodyData, k, x, u):
-        return integrators.discrete_step(self.body, self.integrator, data.params, x, u, data.W[k],
-                                         data.dt)
+        return integrators.discrete_step(
+            self.body, self.integrator, data.params, x, u, data.W[k], data.dt
+        )
 
     def stage_residual(self, data: BodyData, k, x, u):
         return costs.stage_residual(data.cost, k, x, u, data.dt, self.quaternion_start)

@@ -17,8 +17,9 @@ def enable_compilation_cache() -> str | None:
     global _enabled
     if os.environ.get("JAXADMM_NO_CACHE") == "1":
         return None
-    path = os.environ.get("JAXADMM_CACHE_DIR") or str(pathlib.Path.home() / ".cache" / "jaxadmm"
-                                                      / "xla")
+    path = os.environ.get("JAXADMM_CACHE_DIR") or str(
+        pathlib.Path.home() / ".cache" / "jaxadmm" / "xla"
+    )
     if not _enabled:
         pathlib.Path(path).mkdir(parents=True, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", path)

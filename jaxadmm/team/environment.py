@@ -59,13 +59,31 @@ class Environment(NamedTuple):
     load_clearance: jax.Array
 
 
-def environment(thrust_min=0.0, thrust_max=jnp.inf, floor=0.0, ceiling=jnp.inf, separation=0.0,
-                vertical=(), horizontal=(), agent_clearance=0.0, load_clearance=0.0,
-                dtype=None) -> Environment:
+def environment(
+    thrust_min=0.0,
+    thrust_max=jnp.inf,
+    floor=0.0,
+    ceiling=jnp.inf,
+    separation=0.0,
+    vertical=(),
+    horizontal=(),
+    agent_clearance=0.0,
+    load_clearance=0.0,
+    dtype=None,
+) -> Environment:
     a = lambda v: jnp.asarray(v, dtype=dtype)
     rows = lambda v: jnp.asarray(v, dtype=dtype).reshape(-1, 3)
-    return Environment(a(thrust_min), a(thrust_max), a(floor), a(ceiling), a(separation),
-                       rows(vertical), rows(horizontal), a(agent_clearance), a(load_clearance))
+    return Environment(
+        a(thrust_min),
+        a(thrust_max),
+        a(floor),
+        a(ceiling),
+        a(separation),
+        rows(vertical),
+        rows(horizontal),
+        a(agent_clearance),
+        a(load_clearance),
+    )
 
 
 def _norm(v):
@@ -111,21 +129,27 @@ def separation_rows(limits: Limits, env: Environment, i, p, others):
 def agent_stage(limits: Limits, env: Environment, body, k, x, u, i, others):
     """Agent i's rows at stage knot k (others: (b, d) agent positions at k). -> (n_agent,)."""
     p = body.position(x)
-    rows = [_not_initial(k, position_rows(limits, env, p, env.agent_clearance)),
-            _not_initial(k, separation_rows(limits, env, i, p, others))]
+    rows = [
+        _not_initial(k, position_rows(limits, env, p, env.agent_clearance)),
+        _not_initial(k, separation_rows(limits, env, i, p, others)),
+    ]
     if limits.thrust and body.n_act:
         a = u[: body.n_act]
         rows += [env.thrust_min - a, a - env.thrust_max]
     if limits.tension and body.cable_model == "tension":
-        rows.append(-u[body.n_act:])
+        rows.append(-u[body.n_act :])
     return jnp.concatenate(rows)
 
 
 def agent_terminal(limits: Limits, env: Environment, body, x, i, others):
     """Agent i's rows at the last knot (others: (b, d)). -> (n_agent_N,)."""
     p = body.position(x)
-    return jnp.concatenate([position_rows(limits, env, p, env.agent_clearance),
-                            separation_rows(limits, env, i, p, others)])
+    return jnp.concatenate(
+        [
+            position_rows(limits, env, p, env.agent_clearance),
+            separation_rows(limits, env, i, p, others),
+        ]
+    )
 
 
 def load_stage(limits: Limits, env: Environment, body, k, x, u):

@@ -17,7 +17,7 @@ from importlib import resources
 from types import MappingProxyType
 from typing import Any
 
-from jaxadmm.integrators import INTEGRATORS
+from jaxadmm.core.integrators import INTEGRATORS
 from jaxadmm.models import CABLE_MODELS
 
 AGENTS = ("quadrotor", "double_integrator")
@@ -61,8 +61,9 @@ NONNEG = dict(low=0.0)
 SCHEMA: dict[str, dict[str, Field]] = {
     "problem": {
         "agent": F("str", "quadrotor", choices=AGENTS, required=True, doc="agent model"),
-        "dim": F("int", 3, choices=(2, 3), required=True,
-                 doc="spatial dimension (quadrotors need 3)"),
+        "dim": F(
+            "int", 3, choices=(2, 3), required=True, doc="spatial dimension (quadrotors need 3)"
+        ),
         "num_agents": F("int", 3, low=1, high=64, required=True, doc="b"),
         "cable_model": F("str", "force", choices=CABLE_MODELS),
         "integrator": F("str", "rk3", choices=INTEGRATORS),
@@ -72,27 +73,45 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "attitude_error": F("bool", False, doc="quaternion error vec(q_ref⁻¹ q) in agent costs"),
         "terminal_goal": F("bool", False, doc="x_N = x_goal for every body"),
         "load_terminal_goal": F("bool", False, doc="x_N = x_goal for the load only (RAL20)"),
-        "hover_reference": F("bool", False,
-                             doc="control references u_ref = the hover trim; quadrotors start "
-                                 "and end at the trim attitude (RAL20)"),
+        "hover_reference": F(
+            "bool",
+            False,
+            doc="control references u_ref = the hover trim; quadrotors start "
+            "and end at the trim attitude (RAL20)",
+        ),
         "dtype": F("str", "float64", choices=("float64", "float32")),
     },
     "formation": {
-        "preset": F("str", None, optional=True, choices=FORMATION_PRESETS,
-                    doc="'ral20': radius 1.2 m and cables 1.55 m for up to 6 agents, 3.0 m and "
-                        "3.875 m beyond; fills radius, height, cable_length, azimuth_offset "
-                        "that are not given"),
+        "preset": F(
+            "str",
+            None,
+            optional=True,
+            choices=FORMATION_PRESETS,
+            doc="'ral20': radius 1.2 m and cables 1.55 m for up to 6 agents, 3.0 m and "
+            "3.875 m beyond; fills radius, height, cable_length, azimuth_offset "
+            "that are not given",
+        ),
         "radius": F("float", 0.9428090415820634, **NONNEG),
         "height": F("float", 4.0 / 3.0, **POS),
         "azimuth_offset": F("float", 0.0, doc="radians"),
-        "cable_length": F("weight", None, optional=True, **POS,
-                          doc="scalar or one per agent; default sqrt(radius² + height²)"),
+        "cable_length": F(
+            "weight",
+            None,
+            optional=True,
+            **POS,
+            doc="scalar or one per agent; default sqrt(radius² + height²)",
+        ),
         "load_start": F("vector", None, optional=True, doc="default the origin"),
         "load_goal": F("vector", None, optional=True, doc="default +10 m in x"),
-        "min_separation": F("float", None, optional=True, **NONNEG,
-                            doc="least distance between agents in the formation; default "
-                                "2 × 0.275 m (quadrotor body radius) for quadrotors, 0 for "
-                                "point masses"),
+        "min_separation": F(
+            "float",
+            None,
+            optional=True,
+            **NONNEG,
+            doc="least distance between agents in the formation; default "
+            "2 × 0.275 m (quadrotor body radius) for quadrotors, 0 for "
+            "point masses",
+        ),
     },
     "load": {
         "mass": F("float", 1.0, **POS),
@@ -120,54 +139,91 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "penalty_scaling": F("float", 10.0, low=1.0),
         "penalty_max": F("float", 1e8, **POS),
         "penalty_schedule": F("str", "geometric", choices=PENALTY_SCHEDULES),
-        "penalty_hold_iterations": F("int", 0, low=0, high=100000,
-                                     doc="ADMM: outer iterations at the initial penalties "
-                                         "before the schedule starts"),
-        "newton_penalty_ratio": F("float", 1.0, **POS,
-                                  doc="ADMM: initial penalty of the force (or tension) "
-                                      "equality rows relative to penalty_initial"),
+        "penalty_hold_iterations": F(
+            "int",
+            0,
+            low=0,
+            high=100000,
+            doc="ADMM: outer iterations at the initial penalties before the schedule starts",
+        ),
+        "newton_penalty_ratio": F(
+            "float",
+            1.0,
+            **POS,
+            doc="ADMM: initial penalty of the force (or tension) "
+            "equality rows relative to penalty_initial",
+        ),
         "inner_max_iterations": F("int", 100, low=1, high=100000),
-        "inner_first_max_iterations": F("int", 0, low=0, high=100000,
-                                        doc="cap of the first outer iteration (0: the same)"),
+        "inner_first_max_iterations": F(
+            "int", 0, low=0, high=100000, doc="cap of the first outer iteration (0: the same)"
+        ),
         "inner_cost_tolerance": F("float", 1e-4, **POS),
         "initial_guess": F("str", "static", choices=GUESSES),
         "initial_control": F("float", 0.0, doc="value of every control for 'constant'"),
         "seed": F("int", 0, low=0, doc="seed of the 'uniform' guess"),
         "store_iterates": F("bool", False, doc="keep every outer iterate (viewer)"),
-        "position_copies": F("bool", False,
-                             doc="tension-model ADMM: each body optimises copies of the other "
-                                 "cable ends' positions, tied by coupling constraints"),
-        "max_rounds": F("int", 3, low=1, high=1000,
-                        doc="method 'rounds' (RAL20's variant): communication rounds"),
-        "presolve": F("bool", False, doc="ADMM starts from the load solved alone, the agents "
-                                         "carried around it in formation (RAL20)"),
-        "presolve_cost": F("str", "load", choices=PRESOLVE_COSTS,
-                           doc="whose costs the presolve minimises: 'load' (the load's own) or "
-                               "'team' (the load's and the carried agents')"),
+        "position_copies": F(
+            "bool",
+            False,
+            doc="tension-model ADMM: each body optimises copies of the other "
+            "cable ends' positions, tied by coupling constraints",
+        ),
+        "max_rounds": F(
+            "int",
+            3,
+            low=1,
+            high=1000,
+            doc="method 'rounds' (RAL20's variant): communication rounds",
+        ),
+        "presolve": F(
+            "bool",
+            False,
+            doc="ADMM starts from the load solved alone, the agents "
+            "carried around it in formation (RAL20)",
+        ),
+        "presolve_cost": F(
+            "str",
+            "load",
+            choices=PRESOLVE_COSTS,
+            doc="whose costs the presolve minimises: 'load' (the load's own) or "
+            "'team' (the load's and the carried agents')",
+        ),
         "joint_penalty_initial": F("float", 1.0, **POS, doc="joint AL-iLQR: first penalty"),
         "joint_penalty_scaling": F("float", 10.0, low=1.0, doc="joint AL-iLQR: growth"),
         "joint_inner_max_iterations": F("int", 200, low=1, high=100000),
         "joint_inner_cost_tolerance": F("float", 1e-6, **POS),
         "joint_constraint_tolerance": F("float", 1e-6, **POS),
     },
-    # local constraints of every body (jaxadmm.environment); an absent key: no such constraint
+    # local constraints of every body (jaxadmm.team.environment); an absent key: no such constraint
     "limits": {
-        "thrust_min": F("float", None, optional=True, doc="N, each rotor (each actuation "
-                                                          "component of a double integrator)"),
+        "thrust_min": F(
+            "float",
+            None,
+            optional=True,
+            doc="N, each rotor (each actuation component of a double integrator)",
+        ),
         "thrust_max": F("float", None, optional=True, doc="N, each rotor"),
         "floor": F("float", None, optional=True, doc="z ≥ floor for every body (m)"),
         "ceiling": F("float", None, optional=True, doc="z ≤ ceiling for every body (m)"),
-        "separation": F("float", None, optional=True, **POS,
-                        doc="least horizontal distance between agents (m)"),
+        "separation": F(
+            "float", None, optional=True, **POS, doc="least horizontal distance between agents (m)"
+        ),
         "taut_cables": F("bool", False, doc="tensions ≥ 0 (tension model)"),
     },
     "obstacles": {
-        "vertical": F("rows", None, optional=True, width=3,
-                      doc="vertical cylinders [[x, y, radius], ...]"),
-        "horizontal": F("rows", None, optional=True, width=3,
-                        doc="horizontal cylinders along y [[x, z, radius], ...]"),
-        "inflation_scale": F("float", 1.0, **NONNEG,
-                             doc="clearance = radius + scale·(body radius) + margin"),
+        "vertical": F(
+            "rows", None, optional=True, width=3, doc="vertical cylinders [[x, y, radius], ...]"
+        ),
+        "horizontal": F(
+            "rows",
+            None,
+            optional=True,
+            width=3,
+            doc="horizontal cylinders along y [[x, z, radius], ...]",
+        ),
+        "inflation_scale": F(
+            "float", 1.0, **NONNEG, doc="clearance = radius + scale·(body radius) + margin"
+        ),
         "inflation_margin": F("float", 0.0, **NONNEG, doc="m"),
     },
     # a waypoint cost ½·weight·‖r − r̂‖² on every body's position at one knot (RAL20's fan)
@@ -175,41 +231,86 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "knot": F("int", None, optional=True, low=1, doc="1-based knot"),
         "weight": F("float", 10.0, **NONNEG),
         "load": F("vector", None, optional=True, doc="load position at the knot"),
-        "agents": F("rows", None, optional=True, width=3,
-                    doc="one position per agent [[x, y, z], ...]"),
+        "agents": F(
+            "rows", None, optional=True, width=3, doc="one position per agent [[x, y, z], ...]"
+        ),
     },
     # `jaxadmm batch`: uniform ranges [low, high] of the sampled formation parameters; an
-    # absent range keeps the config's own value for every problem (see jaxadmm.batch)
+    # absent range keeps the config's own value for every problem (see jaxadmm.app.batch)
     "batch": {
         "radius": F("vector", None, optional=True, **NONNEG, doc="[low, high] m"),
-        "height": F("vector", None, optional=True, **POS,
-                    doc="[low, high] m (not with cable_length)"),
+        "height": F(
+            "vector", None, optional=True, **POS, doc="[low, high] m (not with cable_length)"
+        ),
         "azimuth_offset": F("vector", None, optional=True, doc="[low, high] radians"),
-        "cable_length": F("vector", None, optional=True, **POS,
-                          doc="[low, high] m; the height follows as sqrt(length² − radius²); "
-                              "default: the length from radius and height"),
-        "goal_distance": F("vector", None, optional=True, **NONNEG,
-                           doc="[low, high] m, horizontal load displacement start -> goal"),
-        "goal_heading": F("vector", None, optional=True,
-                          doc="[low, high] radians from +x (3-D only)"),
+        "cable_length": F(
+            "vector",
+            None,
+            optional=True,
+            **POS,
+            doc="[low, high] m; the height follows as sqrt(length² − radius²); "
+            "default: the length from radius and height",
+        ),
+        "goal_distance": F(
+            "vector",
+            None,
+            optional=True,
+            **NONNEG,
+            doc="[low, high] m, horizontal load displacement start -> goal",
+        ),
+        "goal_heading": F(
+            "vector", None, optional=True, doc="[low, high] radians from +x (3-D only)"
+        ),
         "load_mass": F("vector", None, optional=True, **POS, doc="[low, high] kg"),
-        "agent_mass": F("vector", None, optional=True, **POS,
-                        doc="[low, high] kg, one mass for all agents of a problem"),
+        "agent_mass": F(
+            "vector",
+            None,
+            optional=True,
+            **POS,
+            doc="[low, high] kg, one mass for all agents of a problem",
+        ),
         "seed": F("int", 0, low=0, high=2**63 - 1, doc="seed of the sampler"),
-        "chunk_size": F("int", 64, low=1, high=100000,
-                        doc="lanes: problems solved at once (one shape; pads repeat a problem)"),
-        "scheduler": F("str", "chunks", choices=BATCH_SCHEDULERS,
-                       doc="'chunks': each chunk of lanes runs until its slowest problem "
-                           "stops; 'refill': a lane whose problem stopped takes the next one; "
-                           "'loop': single solves, `threads` at a time (one device)"),
-        "refill_every": F("int", 4, low=1, high=100000,
-                          doc="'refill': outer iterations per compiled call between refills"),
-        "threads": F("int", 0, low=0, high=1024,
-                     doc="'loop': host threads solving at once (0: one per CPU core)"),
+        "chunk_size": F(
+            "int",
+            64,
+            low=1,
+            high=100000,
+            doc="lanes: problems solved at once (one shape; pads repeat a problem)",
+        ),
+        "scheduler": F(
+            "str",
+            "chunks",
+            choices=BATCH_SCHEDULERS,
+            doc="'chunks': each chunk of lanes runs until its slowest problem "
+            "stops; 'refill': a lane whose problem stopped takes the next one; "
+            "'loop': single solves, `threads` at a time (one device)",
+        ),
+        "refill_every": F(
+            "int",
+            4,
+            low=1,
+            high=100000,
+            doc="'refill': outer iterations per compiled call between refills",
+        ),
+        "threads": F(
+            "int",
+            0,
+            low=0,
+            high=1024,
+            doc="'loop': host threads solving at once (0: one per CPU core)",
+        ),
     },
 }
-BATCH_RANGES = ("radius", "height", "azimuth_offset", "cable_length", "goal_distance",
-                "goal_heading", "load_mass", "agent_mass")
+BATCH_RANGES = (
+    "radius",
+    "height",
+    "azimuth_offset",
+    "cable_length",
+    "goal_distance",
+    "goal_heading",
+    "load_mass",
+    "agent_mass",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,7 +343,7 @@ class Config:
         """Plain nested dict (copies); `from_dict(config.to_dict())` gives the same config."""
         return {s: copy.deepcopy(dict(getattr(self, s))) for s in SCHEMA}
 
-    def replace(self, **sections) -> "Config":
+    def replace(self, **sections) -> Config:
         """A new config with some sections' keys changed: replace(solver={"method": "joint"})."""
         raw = self.to_dict()
         for sec, values in sections.items():
@@ -302,8 +403,11 @@ def _coerce(source, where, value, f: Field):
         if not (isinstance(value, int) and not isinstance(value, bool)):
             _fail(source, where, f"must be an integer, got {_show(value)}")
         if f.choices and value not in f.choices:
-            _fail(source, where, f"must be one of {', '.join(map(str, f.choices))}; got "
-                                 f"{_show(value)}")
+            _fail(
+                source,
+                where,
+                f"must be one of {', '.join(map(str, f.choices))}; got {_show(value)}",
+            )
         _check_bounds(source, where, value, f)
         return value
     if f.kind == "float":
@@ -314,10 +418,10 @@ def _coerce(source, where, value, f: Field):
         return v
     if f.kind == "rows":
         if not isinstance(value, list) or not all(
-                isinstance(r, list) and len(r) == f.width and all(_is_number(v) for v in r)
-                for r in value):
-            _fail(source, where, f"must be a list of [{f.width} numbers] rows, got "
-                                 f"{_show(value)}")
+            isinstance(r, list) and len(r) == f.width and all(_is_number(v) for v in r)
+            for r in value
+        ):
+            _fail(source, where, f"must be a list of [{f.width} numbers] rows, got {_show(value)}")
         out = [[_to_float(source, where, v) for v in r] for r in value]
         for r in out:
             for v in r:
@@ -359,8 +463,11 @@ def parse_override(text: str, source: str = "--set"):
         value = tomllib.loads(f"v = {rhs}")["v"]
     except tomllib.TOMLDecodeError as e:
         if not _BARE_WORD.fullmatch(rhs):
-            _fail(source, where, f"value is not valid TOML ({e}); quote strings, write lists "
-                                 "as [1, 2, 3]")
+            _fail(
+                source,
+                where,
+                f"value is not valid TOML ({e}); quote strings, write lists as [1, 2, 3]",
+            )
         value = rhs
     return section, key, value
 
@@ -426,9 +533,12 @@ def preset_formation(preset: str, num_agents: int) -> dict:
     """The formation of a preset for b agents: radius, height, cable_length, azimuth_offset."""
     # RAL20: cables 50.73° from vertical; for L > 6 the larger geometry; L = 2 turned 90°
     radius, length = (1.2, 1.55) if num_agents <= 6 else (3.0, 3.875)
-    return {"radius": radius, "cable_length": length,
-            "height": math.sqrt(length**2 - radius**2),
-            "azimuth_offset": math.pi / 2 if num_agents == 2 else 0.0}
+    return {
+        "radius": radius,
+        "cable_length": length,
+        "height": math.sqrt(length**2 - radius**2),
+        "azimuth_offset": math.pi / 2 if num_agents == 2 else 0.0,
+    }
 
 
 def _apply_preset(given: dict, c: dict):
@@ -449,8 +559,11 @@ def _check_consistency(source, c):
         _fail(source, "problem.attitude_error", "only quadrotor states have an attitude")
     dt = p["horizon"] / (p["knots"] - 1)
     if not (math.isfinite(dt) and dt > 0.0):
-        _fail(source, "problem.horizon", f"gives a time step horizon/(knots-1) = {dt:g} s; it "
-                                         "must be a positive finite number")
+        _fail(
+            source,
+            "problem.horizon",
+            f"gives a time step horizon/(knots-1) = {dt:g} s; it must be a positive finite number",
+        )
     for key in ("load_start", "load_goal"):
         v = fm[key]
         if v is not None and len(v) != d:
@@ -459,11 +572,15 @@ def _check_consistency(source, c):
         _fail(source, "agent.inertia", f"must have 3 entries, got {len(ag['inertia'])}")
     v = fm["cable_length"]
     if isinstance(v, list) and len(v) != b:
-        _fail(source, "formation.cable_length",
-              f"must be one number or {b} (num_agents), got {len(v)}")
+        _fail(
+            source,
+            "formation.cable_length",
+            f"must be one number or {b} (num_agents), got {len(v)}",
+        )
     if isinstance(ag["mass"], list) and len(ag["mass"]) != b:
-        _fail(source, "agent.mass",
-              f"must be one number or {b} (num_agents), got {len(ag['mass'])}")
+        _fail(
+            source, "agent.mass", f"must be one number or {b} (num_agents), got {len(ag['mass'])}"
+        )
 
     # cost weights: a scalar, or a diagonal with one entry per state (error) / control
     sizes = body_sizes(p)
@@ -474,10 +591,16 @@ def _check_consistency(source, c):
         for key, n, unit in (("Q", ne, "state"), ("Qf", ne, "state"), ("R", nu, "control")):
             w = weights[key]
             if isinstance(w, list) and len(w) != n:
-                width = "state-error width (attitude_error)" if unit == "state" and ne != nx \
+                width = (
+                    "state-error width (attitude_error)"
+                    if unit == "state" and ne != nx
                     else f"{unit} width"
-                _fail(source, f"{sec}.{key}", f"must be one number or {n} entries (the {what}'s "
-                                              f"{width}), got {len(w)}")
+                )
+                _fail(
+                    source,
+                    f"{sec}.{key}",
+                    f"must be one number or {n} entries (the {what}'s {width}), got {len(w)}",
+                )
 
     # formation geometry: the cables must reach the agents' positions around the load
     offsets = _formation_offsets(d, b, fm["radius"], fm["height"], fm["azimuth_offset"])
@@ -489,16 +612,22 @@ def _check_consistency(source, c):
         for i, ell in enumerate(lengths):
             reach = math.hypot(*offsets[i][:-1])  # horizontal distance load -> agent i
             if ell <= reach:
-                _fail(source, "formation.cable_length",
-                      f"{ell:g} m must exceed the formation radius {fm['radius']:g} m"
-                      + (f" (agent {i} is {reach:.6g} m away horizontally)" if d == 2 else ""))
+                _fail(
+                    source,
+                    "formation.cable_length",
+                    f"{ell:g} m must exceed the formation radius {fm['radius']:g} m"
+                    + (f" (agent {i} is {reach:.6g} m away horizontally)" if d == 2 else ""),
+                )
             expected = natural[i]
             if abs(ell - expected) > 1e-6 * max(1.0, expected):
                 agent = f" (agent {i})" if per_agent else ""
-                _fail(source, "formation.cable_length",
-                      f"{ell:g} m{agent} disagrees with radius {fm['radius']:g} and height "
-                      f"{fm['height']:g} (the formation puts the agent {expected:.6g} m from "
-                      "the load)")
+                _fail(
+                    source,
+                    "formation.cable_length",
+                    f"{ell:g} m{agent} disagrees with radius {fm['radius']:g} and height "
+                    f"{fm['height']:g} (the formation puts the agent {expected:.6g} m from "
+                    "the load)",
+                )
     sep = fm["min_separation"]
     default_sep = sep is None
     if default_sep:
@@ -507,11 +636,17 @@ def _check_consistency(source, c):
         for j in range(i + 1, b):
             gap = math.dist(offsets[i], offsets[j])
             if gap < sep * (1 - 1e-9):
-                why = (f" (2 × quadrotor body radius {QUADROTOR_BODY_RADIUS:g} m)"
-                       if default_sep else "")
-                _fail(source, "formation.radius",
-                      f"{fm['radius']:g} m puts agents {i} and {j} {gap:.3g} m apart, closer "
-                      f"than the minimum separation {sep:g} m{why}")
+                why = (
+                    f" (2 × quadrotor body radius {QUADROTOR_BODY_RADIUS:g} m)"
+                    if default_sep
+                    else ""
+                )
+                _fail(
+                    source,
+                    "formation.radius",
+                    f"{fm['radius']:g} m puts agents {i} and {j} {gap:.3g} m apart, closer "
+                    f"than the minimum separation {sep:g} m{why}",
+                )
     s = c["solver"]
     if s["inner_first_max_iterations"] > 0 and s["inner_first_max_iterations"] < 1:
         _fail(source, "solver.inner_first_max_iterations", "must be 0 or >= 1")
@@ -530,8 +665,11 @@ def _check_constraints(source, c):
     if lo is not None and hi is not None and lo >= hi:
         _fail(source, "limits.ceiling", f"{hi:g} must be above limits.floor {lo:g}")
     if lim["taut_cables"] and p["cable_model"] != "tension":
-        _fail(source, "limits.taut_cables", "needs problem.cable_model = \"tension\" (the "
-                                             "force model has no tensions)")
+        _fail(
+            source,
+            "limits.taut_cables",
+            "needs problem.cable_model = \"tension\" (the force model has no tensions)",
+        )
     for key in ("vertical", "horizontal"):
         rows = ob[key]
         if rows is None:
@@ -548,13 +686,19 @@ def _check_constraints(source, c):
     if wp["knot"] > p["knots"]:
         _fail(source, "waypoint.knot", f"{wp['knot']} exceeds problem.knots = {p['knots']}")
     if wp["load"] is None or wp["agents"] is None:
-        _fail(source, "waypoint.load" if wp["load"] is None else "waypoint.agents",
-              "required field missing (a waypoint needs the load and every agent)")
+        _fail(
+            source,
+            "waypoint.load" if wp["load"] is None else "waypoint.agents",
+            "required field missing (a waypoint needs the load and every agent)",
+        )
     if len(wp["load"]) != d:
         _fail(source, "waypoint.load", f"must have {d} entries (dim = {d}), got {len(wp['load'])}")
     if len(wp["agents"]) != b or d != 3:
-        _fail(source, "waypoint.agents", f"must have {b} rows of 3 numbers (num_agents = {b}, "
-                                         f"dim = 3), got {len(wp['agents'])}")
+        _fail(
+            source,
+            "waypoint.agents",
+            f"must have {b} rows of 3 numbers (num_agents = {b}, dim = 3), got {len(wp['agents'])}",
+        )
 
 
 def _check_batch(source, c):
@@ -571,15 +715,22 @@ def _check_batch(source, c):
         if r[0] > r[1]:
             _fail(source, f"batch.{key}", f"low {r[0]:g} exceeds high {r[1]:g}")
     if bt["height"] is not None and bt["cable_length"] is not None:
-        _fail(source, "batch.cable_length", "give a range of height or of cable_length, not "
-                                            "both (the height follows from length and radius)")
+        _fail(
+            source,
+            "batch.cable_length",
+            "give a range of height or of cable_length, not "
+            "both (the height follows from length and radius)",
+        )
     if bt["goal_heading"] is not None and d != 3:
         _fail(source, "batch.goal_heading", "needs dim = 3 (2-D loads move along x only)")
     r_low, r_high = bt["radius"] if bt["radius"] is not None else (fm["radius"], fm["radius"])
     if bt["cable_length"] is not None:
         if bt["cable_length"][0] <= r_high:  # the horizontal reach is at most the radius
-            _fail(source, "batch.cable_length",
-                  f"low {bt['cable_length'][0]:g} m must exceed the largest radius {r_high:g} m")
+            _fail(
+                source,
+                "batch.cable_length",
+                f"low {bt['cable_length'][0]:g} m must exceed the largest radius {r_high:g} m",
+            )
     if bt["radius"] is not None and b > 1:
         sep = fm["min_separation"]
         default_sep = sep is None
@@ -589,9 +740,12 @@ def _check_batch(source, c):
         offsets = _formation_offsets(d, b, r_low, 1.0, 0.0)
         gap = min(math.dist(offsets[i], offsets[j]) for i in range(b) for j in range(i + 1, b))
         if gap < sep * (1 - 1e-9):
-            _fail(source, "batch.radius",
-                  f"low {r_low:g} m puts agents {gap:.3g} m apart, closer than the minimum "
-                  f"separation {sep:g} m")
+            _fail(
+                source,
+                "batch.radius",
+                f"low {r_low:g} m puts agents {gap:.3g} m apart, closer than the minimum "
+                f"separation {sep:g} m",
+            )
 
 
 def _read_toml(path: pathlib.Path, source: str) -> dict:
@@ -608,8 +762,8 @@ def _read_toml(path: pathlib.Path, source: str) -> dict:
 
 
 def builtin_path(name: str = DEFAULT_CONFIG):
-    """Path of a config shipped inside the package (jaxadmm/data/NAME.toml)."""
-    return resources.files("jaxadmm") / "data" / f"{name}.toml"
+    """Path of a config shipped inside the package (jaxadmm/app/data/NAME.toml)."""
+    return resources.files("jaxadmm.app") / "data" / f"{name}.toml"
 
 
 def load_config(path=None, overrides=None) -> Config:
@@ -635,8 +789,10 @@ def load_config(path=None, overrides=None) -> Config:
                 _fail(source, f"override {_show(k)}", "expected a (section, key) pair")
             items.append((k, value))
     else:
-        items = [((sec, key), v) for sec, key, v in
-                 (parse_override(t, source) for t in (overrides or []))]
+        items = [
+            ((sec, key), v)
+            for sec, key, v in (parse_override(t, source) for t in (overrides or []))
+        ]
     for (section, key), value in items:
         if not isinstance(raw.setdefault(section, {}), dict):
             _fail(source, f"[{section}]", "must be a table of keys")

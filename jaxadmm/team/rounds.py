@@ -1,7 +1,7 @@
 """RAL20's distributed variant: every subproblem solved to convergence with its own multipliers,
 a few communication rounds (method "rounds").
 
-Start: `admm.presolve_load` (the load alone, its agents carried in formation). One round:
+Start: `presolve.presolve_load` (the load alone, its agents carried in formation). One round:
 
 1. the load, the agents' latest trajectories fixed: min J_L s.t. ‖r_i − r_L‖² = ℓ_i² at every
    knot (its cable directions toward the fixed agents), its goal and its local constraints;
@@ -28,12 +28,12 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxadmm import admm, auglag
-from jaxadmm import environment as envm
-from jaxadmm import integrators
-from jaxadmm import team as tm
-from jaxadmm.body_problem import BodyData
-from jaxadmm.status import Status
+from jaxadmm.core import auglag, integrators
+from jaxadmm.core.status import Status
+from jaxadmm.models.body_problem import BodyData
+from jaxadmm.team import admm, duals, presolve
+from jaxadmm.team import environment as envm
+from jaxadmm.team import model as tm
 
 
 class LoadRoundData(NamedTuple):
@@ -46,9 +46,9 @@ class LoadRoundData(NamedTuple):
 
 
 @dataclasses.dataclass(frozen=True)
-class LoadRound(admm.LoadAlone):
+class LoadRound(presolve.LoadAlone):
     """The load's constrained problem with the agents fixed (an `auglag` problem): the costs,
-    local constraints and goal of `admm.LoadAlone`, the cable directions toward the fixed
+    local constraints and goal of `presolve.LoadAlone`, the cable directions toward the fixed
     agents, and the distances to them as equality constraints."""
 
     def dynamics(self, d: LoadRoundData, k, x, u):
@@ -99,8 +99,9 @@ class AgentRound:
 
     def stage_eq(self, d: AgentRoundData, k, x, u):
         t = self.team
-        return jnp.concatenate([u[t.agent.n_act:] - d.cable[k],
-                                tm.distance_constraint(t, d.length, x, d.XL[k])[None]])
+        return jnp.concatenate(
+            [u[t.agent.n_act :] - d.cable[k], tm.distance_constraint(t, d.length, x, d.XL[k])[None]]
+        )
 
     def stage_ineq(self, d: AgentRoundData, k, x, u):
         t = self.team
@@ -142,20 +143,37 @@ class _State(NamedTuple):
     history: admm.History
 
 
-@functools.partial(jax.jit, static_argnames=("team", "max_rounds", "al_iterations",
-                                             "inner_max_iterations"))
-def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: auglag.Settings,
-          constraint_tolerance, max_rounds: int = 3, al_iterations: int = 20,
-          inner_max_iterations: int = 100) -> admm.Solution:
+@functools.partial(
+    jax.jit, static_argnames=("team", "max_rounds", "al_iterations", "inner_max_iterations")
+)
+def solve(
+    team: tm.Team,
+    data: tm.TeamData,
+    UL0,
+    UA0,
+    settings: auglag.Settings,
+    constraint_tolerance,
+    max_rounds: int = 3,
+    al_iterations: int = 20,
+    inner_max_iterations: int = 100,
+) -> admm.Solution:
     """The rounds from the initial controls (the presolve first). -> `admm.Solution` (lam and
     mu are zeros: the multipliers live inside each subproblem solve)."""
-    (XL0, XA0), UL0, UA0 = admm.presolve_load(team, data, UL0, UA0)
+    (XL0, XA0), UL0, UA0 = presolve.presolve_load(team, data, UL0, UA0)
     dtype = XL0.dtype
     b, d = team.num_agents, team.dim
     nan = jnp.full((max_rounds,), jnp.nan, dtype)
     hist = admm.History(nan, nan, nan, nan, nan, nan, jnp.zeros((max_rounds,), jnp.int32))
-    init = _State(XL0, UL0, XA0, UA0, jnp.asarray(jnp.inf, dtype), jnp.int32(0),
-                  jnp.int32(Status.RUNNING), hist)
+    init = _State(
+        XL0,
+        UL0,
+        XA0,
+        UA0,
+        jnp.asarray(jnp.inf, dtype),
+        jnp.int32(0),
+        jnp.int32(Status.RUNNING),
+        hist,
+    )
     bcast = lambda a: jnp.broadcast_to(a, (b,) + a.shape)
 
     def cond(s):
@@ -163,30 +181,51 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: auglag.Settings,
 
     def body(s: _State):
         P = s.XA[:, :, :d]
-        L = auglag.solve(LoadRound(team), LoadRoundData(data.load, data.cable_length, P,
-                                                        data.env),
-                         data.x0_load, s.UL, settings, al_iterations, inner_max_iterations)
-        agent_data = AgentRoundData(data.agents, jnp.arange(b), data.cable_length, bcast(L.X),
-                                    agent_cable_inputs(team, L.U), bcast(P),
-                                    jax.tree.map(bcast, data.env))
-        A = jax.vmap(lambda dd, x0, U0: auglag.solve(
-            AgentRound(team), dd, x0, U0, settings, al_iterations, inner_max_iterations))(
-            agent_data, data.x0_agents, s.UA)
-        c = admm.constraint_values(team, data, L.X, L.U, A.X, A.U)
+        L = auglag.solve(
+            LoadRound(team),
+            LoadRoundData(data.load, data.cable_length, P, data.env),
+            data.x0_load,
+            s.UL,
+            settings,
+            al_iterations,
+            inner_max_iterations,
+        )
+        agent_data = AgentRoundData(
+            data.agents,
+            jnp.arange(b),
+            data.cable_length,
+            bcast(L.X),
+            agent_cable_inputs(team, L.U),
+            bcast(P),
+            jax.tree.map(bcast, data.env),
+        )
+        A = jax.vmap(
+            lambda dd, x0, U0: auglag.solve(
+                AgentRound(team), dd, x0, U0, settings, al_iterations, inner_max_iterations
+            )
+        )(agent_data, data.x0_agents, s.UA)
+        c = duals.constraint_values(team, data, L.X, L.U, A.X, A.U)
         moved = jnp.max(jnp.abs(A.X[:, :, :d] - P))
-        violation = jnp.maximum(admm.max_violation(c), moved)
+        violation = jnp.maximum(duals.max_violation(c), moved)
         cost = tm.team_cost(team, data, L.X, L.U, A.X, A.U)
-        failed = (L.status == Status.NONFINITE) | jnp.any(A.status == Status.NONFINITE) | \
-            ~jnp.isfinite(cost)
+        failed = (
+            (L.status == Status.NONFINITE)
+            | jnp.any(A.status == Status.NONFINITE)
+            | ~jnp.isfinite(cost)
+        )
         status = jnp.where(violation <= constraint_tolerance, Status.CONVERGED, Status.RUNNING)
         status = jnp.where(failed, Status.NONFINITE, status).astype(jnp.int32)
         i, h = s.round, s.history
         length_err = jnp.max(tm.cable_length_error(team, data, L.X, A.X))
         history = admm.History(
-            h.max_violation.at[i].set(violation), h.cost.at[i].set(cost),
-            h.penalty.at[i].set(jnp.nan), h.primal_residual.at[i].set(admm.max_violation(c)),
-            h.dual_residual.at[i].set(moved), h.cable_length_error.at[i].set(length_err),
-            h.inner_iterations.at[i].set(L.inner_iterations + jnp.max(A.inner_iterations)))
+            h.max_violation.at[i].set(violation),
+            h.cost.at[i].set(cost),
+            h.penalty.at[i].set(jnp.nan),
+            h.primal_residual.at[i].set(duals.max_violation(c)),
+            h.dual_residual.at[i].set(moved),
+            h.cable_length_error.at[i].set(length_err),
+            h.inner_iterations.at[i].set(L.inner_iterations + jnp.max(A.inner_iterations)),
+        )
         return _State(L.X, L.U, A.X, A.U, violation, i + 1, status, history)
 
     s = lax.while_loop(cond, body, init)
@@ -194,5 +233,20 @@ def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: auglag.Settings,
     cost = tm.team_cost(team, data, s.XL, s.UL, s.XA, s.UA)
     length_err = jnp.max(tm.cable_length_error(team, data, s.XL, s.XA))
     zero = jnp.zeros((), dtype)
-    return admm.Solution(s.XL, s.UL, s.XA, s.UA, cost, s.violation, length_err, s.violation,
-                         zero, status.astype(jnp.int32), s.round, None, None, s.history, None)
+    return admm.Solution(
+        s.XL,
+        s.UL,
+        s.XA,
+        s.UA,
+        cost,
+        s.violation,
+        length_err,
+        s.violation,
+        zero,
+        status.astype(jnp.int32),
+        s.round,
+        None,
+        None,
+        s.history,
+        None,
+    )

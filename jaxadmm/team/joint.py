@@ -14,9 +14,9 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from jaxadmm import auglag, integrators
-from jaxadmm import environment as envm
-from jaxadmm import team as tm
+from jaxadmm.core import auglag, integrators
+from jaxadmm.team import environment as envm
+from jaxadmm.team import model as tm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,11 +56,13 @@ class JointProblem:
         t = self.team
         xl, xa = self.split_state(z)
         ul, ua = self.split_control(v)
-        xl_n = integrators.discrete_step(t.load, t.integrator, data.load.params, xl, ul,
-                                         tm.load_exogenous(t, xa), data.load.dt)
+        xl_n = integrators.discrete_step(
+            t.load, t.integrator, data.load.params, xl, ul, tm.load_exogenous(t, xa), data.load.dt
+        )
         wa = tm.agent_exogenous(t, xl)
-        xa_n = jax.vmap(lambda p, x, u, dt: integrators.discrete_step(
-            t.agent, t.integrator, p, x, u, wa, dt))(data.agents.params, xa, ua, data.agents.dt)
+        xa_n = jax.vmap(
+            lambda p, x, u, dt: integrators.discrete_step(t.agent, t.integrator, p, x, u, wa, dt)
+        )(data.agents.params, xa, ua, data.agents.dt)
         return self.pack(xl_n, xa_n)
 
     def stage_residual(self, data: tm.TeamData, k, z, v):
@@ -69,7 +71,8 @@ class JointProblem:
         ul, ua = self.split_control(v)
         rl = t.load_problem.stage_residual(data.load, k, xl, ul)
         ra = jax.vmap(lambda d, x, u: t.agent_problem.stage_residual(d, k, x, u))(
-            data.agents, xa, ua)
+            data.agents, xa, ua
+        )
         return jnp.concatenate([rl, ra.reshape(-1)])
 
     def terminal_residual(self, data: tm.TeamData, z):
@@ -84,7 +87,8 @@ class JointProblem:
         xl, xa = self.split_state(z)
         ul, ua = self.split_control(v)
         c = jax.vmap(lambda i, ell, x, u: tm.stage_coupling(t, ell, i, x, u, xl, ul))(
-            jnp.arange(t.num_agents), data.cable_length, xa, ua)
+            jnp.arange(t.num_agents), data.cable_length, xa, ua
+        )
         return c.reshape(-1)
 
     def stage_ineq(self, data: tm.TeamData, k, z, v):
@@ -96,7 +100,8 @@ class JointProblem:
         lim, env = t.limits, data.env
         others = xa[:, : t.dim]
         ha = jax.vmap(lambda i, x, u: envm.agent_stage(lim, env, t.agent, k, x, u, i, others))(
-            jnp.arange(t.num_agents), xa, ua)
+            jnp.arange(t.num_agents), xa, ua
+        )
         return jnp.concatenate([envm.load_stage(lim, env, t.load, k, xl, ul), ha.reshape(-1)])
 
     def terminal_eq(self, data: tm.TeamData, z):
@@ -118,14 +123,23 @@ class JointProblem:
         lim, env = t.limits, data.env
         others = xa[:, : t.dim]
         ha = jax.vmap(lambda i, x: envm.agent_terminal(lim, env, t.agent, x, i, others))(
-            jnp.arange(t.num_agents), xa)
+            jnp.arange(t.num_agents), xa
+        )
         return jnp.concatenate([envm.load_terminal(lim, env, t.load, xl), ha.reshape(-1)])
 
 
-@functools.partial(jax.jit, static_argnames=("team", "max_outer_iterations",
-                                             "inner_max_iterations"))
-def solve(team: tm.Team, data: tm.TeamData, UL0, UA0, settings: auglag.Settings = auglag.Settings(),
-          max_outer_iterations: int = 30, inner_max_iterations: int = 100):
+@functools.partial(
+    jax.jit, static_argnames=("team", "max_outer_iterations", "inner_max_iterations")
+)
+def solve(
+    team: tm.Team,
+    data: tm.TeamData,
+    UL0,
+    UA0,
+    settings: auglag.Settings = auglag.Settings(),
+    max_outer_iterations: int = 30,
+    inner_max_iterations: int = 100,
+):
     """Joint AL-iLQR from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu).
 
     -> (auglag.Solution on the stacked system, XL, UL, XA, UA unpacked).

@@ -26,32 +26,57 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="jaxadmm", description="Distributed trajectory optimization for "
-                "cooperative transport of cable-suspended loads.")
+    p = _Parser(
+        prog="jaxadmm",
+        description="Distributed trajectory optimization for "
+        "cooperative transport of cable-suspended loads.",
+    )
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    s = sub.add_parser("solve", help="solve a team problem (default: the built-in 3-quadrotor "
-                       "experiment)")
+    s = sub.add_parser(
+        "solve", help="solve a team problem (default: the built-in 3-quadrotor experiment)"
+    )
     s.add_argument("config", nargs="?", help="TOML config (default: built-in r19_3quad)")
     s.add_argument("--method", choices=("admm", "admm-parallel", "joint", "rounds"))
     s.add_argument("--out", help="output directory (default runs/<config name>/)")
-    s.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a config value (repeatable)")
+    s.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config value (repeatable)",
+    )
     s.add_argument("--force", action="store_true", help="overwrite existing results")
     s.add_argument("--view", action="store_true", help="show the solve live in the viewer")
     s.add_argument("--quiet", action="store_true", help="no per-iteration lines")
-    b = sub.add_parser("batch", help="solve M sampled formations ([batch] ranges) with one "
-                       "compiled, vmapped solve, sharded over the devices")
+    b = sub.add_parser(
+        "batch",
+        help="solve M sampled formations ([batch] ranges) with one "
+        "compiled, vmapped solve, sharded over the devices",
+    )
     b.add_argument("config", nargs="?", help="TOML config (default: built-in r19_3quad)")
     b.add_argument("--num", type=int, required=True, metavar="M", help="number of problems")
     b.add_argument("--seed", type=int, help="sampler seed (default batch.seed)")
     b.add_argument("--out", help="output directory (default runs/<config name>_batch/)")
-    b.add_argument("--devices", type=int, metavar="K",
-                   help="shard over the first K devices (default all of jax.devices())")
-    b.add_argument("--chunk", type=int, metavar="C",
-                   help="problems per compiled call (default batch.chunk_size, 64)")
+    b.add_argument(
+        "--devices",
+        type=int,
+        metavar="K",
+        help="shard over the first K devices (default all of jax.devices())",
+    )
+    b.add_argument(
+        "--chunk",
+        type=int,
+        metavar="C",
+        help="problems per compiled call (default batch.chunk_size, 64)",
+    )
     b.add_argument("--method", choices=("admm", "admm-parallel"))
-    b.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a config value (repeatable)")
+    b.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config value (repeatable)",
+    )
     b.add_argument("--force", action="store_true", help="overwrite an existing batch")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     v = sub.add_parser("view", help="serve the 3-D viewer of a run or batch directory")
@@ -69,21 +94,26 @@ def print_history(sol) -> None:
         extra = ""
         if "dual_residual" in h:
             extra = f"  dual {h['dual_residual'][i]:.3e}  penalty {h['penalty'][i]:.1e}"
-        print(f"  outer {i + 1:3d}  max|c| {h['max_violation'][i]:.3e}  cost {h['cost'][i]:.6f}"
-              f"{extra}", flush=True)
+        print(
+            f"  outer {i + 1:3d}  max|c| {h['max_violation'][i]:.3e}  cost {h['cost'][i]:.6f}"
+            f"{extra}",
+            flush=True,
+        )
 
 
 def cmd_solve(args) -> int:
-    import jaxadmm
-    from jaxadmm import admm, io
-    from jaxadmm.cache import enable_compilation_cache
+    from jaxadmm.app import results as io
+    from jaxadmm.app.cache import enable_compilation_cache
+    from jaxadmm.app.config import ConfigError, load_config
+    from jaxadmm.app.solve import solve
+    from jaxadmm.team import admm
 
     try:
-        config = jaxadmm.load_config(args.config, args.set)
+        config = load_config(args.config, args.set)
         method = args.method or config.solver["method"]
         out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / config.name
         io.check_writable(out, args.force)
-    except (jaxadmm.ConfigError, io.OutputExistsError) as e:
+    except (ConfigError, io.OutputExistsError) as e:
         return _error(str(e))
     cache = enable_compilation_cache()
     live = None
@@ -92,14 +122,18 @@ def cmd_solve(args) -> int:
         from jaxadmm.viewer import LiveView
 
         live = LiveView(dt=config.dt)
-        admm.set_progress_hook(lambda i, v, d, c, p, XL, XA: live.update(int(i), XL, XA, float(v),
-                                                                          float(c)))
-    print(f"jaxadmm solve: {config.name} ({config.problem['num_agents']} "
-          f"{config.problem['agent']}s, {config.problem['cable_model']} model, N = "
-          f"{config.problem['knots']}), method {method}", flush=True)
+        admm.set_progress_hook(
+            lambda i, v, d, c, p, XL, XA: live.update(int(i), XL, XA, float(v), float(c))
+        )
+    print(
+        f"jaxadmm solve: {config.name} ({config.problem['num_agents']} "
+        f"{config.problem['agent']}s, {config.problem['cable_model']} model, N = "
+        f"{config.problem['knots']}), method {method}",
+        flush=True,
+    )
     print(f"  compiling (persistent cache: {cache or 'off'}) and solving ...", flush=True)
     try:
-        sol = jaxadmm.solve(config, method, progress=live is not None)
+        sol = solve(config, method, progress=live is not None)
     finally:
         admm.set_progress_hook(None)
     if not args.quiet:
@@ -110,11 +144,13 @@ def cmd_solve(args) -> int:
         if live is not None:
             live.close()
         return _error(f"{out}: cannot write results: {e}")
-    print(f"  status {sol.status}; outer iterations {sol.outer_iterations}; cost {sol.cost:.6f};"
-          f" max|c| {sol.max_violation:.2e}; cable length error {sol.max_cable_length_error_m:.2e}"
-          f" m\n  compile {sol.compile_time_s:.2f} s, solve {sol.solve_time_s * 1e3:.1f} ms"
-          f"\n  wrote {out}/ (result.npz, summary.json, trajectories.png, violation.png)",
-          flush=True)
+    print(
+        f"  status {sol.status}; outer iterations {sol.outer_iterations}; cost {sol.cost:.6f};"
+        f" max|c| {sol.max_violation:.2e}; cable length error {sol.max_cable_length_error_m:.2e}"
+        f" m\n  compile {sol.compile_time_s:.2f} s, solve {sol.solve_time_s * 1e3:.1f} ms"
+        f"\n  wrote {out}/ (result.npz, summary.json, trajectories.png, violation.png)",
+        flush=True,
+    )
     if live is not None:
         print("  live view stays open; Ctrl-C to stop", flush=True)
         try:
@@ -134,49 +170,65 @@ def cmd_batch(args) -> int:
     line; everything, every sampled problem included, is checked before compiling)."""
     import jax
 
-    import jaxadmm
-    from jaxadmm import batch, io
-    from jaxadmm.cache import enable_compilation_cache
+    from jaxadmm.app import batch
+    from jaxadmm.app import results as io
+    from jaxadmm.app.cache import enable_compilation_cache
+    from jaxadmm.app.config import ConfigError, load_config
 
     try:
-        config = jaxadmm.load_config(args.config, args.set)
+        config = load_config(args.config, args.set)
         if args.num is None or args.num < 1:
-            raise jaxadmm.ConfigError(f"--num: must be >= 1, got {args.num}")
+            raise ConfigError(f"--num: must be >= 1, got {args.num}")
         if args.chunk is not None and args.chunk < 1:
-            raise jaxadmm.ConfigError(f"--chunk: must be >= 1, got {args.chunk}")
+            raise ConfigError(f"--chunk: must be >= 1, got {args.chunk}")
         if args.seed is not None and args.seed < 0:
-            raise jaxadmm.ConfigError(f"--seed: must be >= 0, got {args.seed}")
+            raise ConfigError(f"--seed: must be >= 0, got {args.seed}")
         method = args.method or config.solver["method"]
         if method not in ("admm", "admm-parallel"):
-            raise jaxadmm.ConfigError(f"{config.source}: solver.method: batches solve with "
-                                      f"admm or admm-parallel, got {method!r}")
+            raise ConfigError(
+                f"{config.source}: solver.method: batches solve with "
+                f"admm or admm-parallel, got {method!r}"
+            )
         devices = batch.resolve_devices(args.devices)
         # every sampled problem must be a valid config before anything is compiled
         batch.problem_configs(config, batch.sample_formations(config, args.num, args.seed))
         out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"{config.name}_batch"
         batch.check_writable(out, args.force)
-    except (jaxadmm.ConfigError, io.OutputExistsError) as e:
+    except (ConfigError, io.OutputExistsError) as e:
         return _error(str(e))
     cache = enable_compilation_cache()
     chunk = args.chunk or config.batch["chunk_size"]
-    print(f"jaxadmm batch: {config.name} ({config.problem['num_agents']} "
-          f"{config.problem['agent']}s, N = {config.problem['knots']}), {args.num} problems, "
-          f"method {method}, {batch.chunk_shape(args.num, chunk, len(devices))} lanes "
-          f"(scheduler {config.batch['scheduler']}) on {len(devices)} device(s)", flush=True)
+    print(
+        f"jaxadmm batch: {config.name} ({config.problem['num_agents']} "
+        f"{config.problem['agent']}s, N = {config.problem['knots']}), {args.num} problems, "
+        f"method {method}, {batch.chunk_shape(args.num, chunk, len(devices))} lanes "
+        f"(scheduler {config.batch['scheduler']}) on {len(devices)} device(s)",
+        flush=True,
+    )
     print(f"  compiling (persistent cache: {cache or 'off'}) and solving ...", flush=True)
-    result = batch.solve_batch(config, args.num, seed=args.seed, chunk_size=chunk,
-                               devices=devices, progress=not args.quiet, method=method)
+    result = batch.solve_batch(
+        config,
+        args.num,
+        seed=args.seed,
+        chunk_size=chunk,
+        devices=devices,
+        progress=not args.quiet,
+        method=method,
+    )
     if jax.process_index() == 0:
         try:
             batch.save_batch(result, out, force=args.force)
         except (OSError, io.OutputExistsError) as e:
             return _error(f"{out}: cannot write results: {e}")
-    print(f"  converged {result.num_converged}/{result.num_problems} "
-          f"({100 * result.success_rate:.1f} %); compile {result.compile_time_s:.2f} s, solve "
-          f"{result.solve_time_s:.2f} s ({result.problems_per_second:.2f} problems/s, lanes "
-          f"busy {100 * result.lane_utilisation:.0f} %)"
-          f"\n  wrote {out}/ (batch.npz, batch_summary.json, batch_success.png, "
-          "batch_iterations.png)", flush=True)
+    print(
+        f"  converged {result.num_converged}/{result.num_problems} "
+        f"({100 * result.success_rate:.1f} %); compile {result.compile_time_s:.2f} s, solve "
+        f"{result.solve_time_s:.2f} s ({result.problems_per_second:.2f} problems/s, lanes "
+        f"busy {100 * result.lane_utilisation:.0f} %)"
+        f"\n  wrote {out}/ (batch.npz, batch_summary.json, batch_success.png, "
+        "batch_iterations.png)",
+        flush=True,
+    )
     return 0 if result.num_converged == result.num_problems else 1
 
 

@@ -50,8 +50,9 @@ def check_limits(solution, tolerance: float = 1e-3) -> dict:
         ca, cl = _clearance(ob, c.agent["radius"]), _clearance(ob, c.load["radius"])
         for key, axes in (("vertical", (0, 1)), ("horizontal", (0, 2))):
             rows = ob[key] or []
-            items[f"{key}_cylinders"] = max(_cylinder_violation(PA, rows, ca, axes),
-                                            _cylinder_violation(PL, rows, cl, axes))
+            items[f"{key}_cylinders"] = max(
+                _cylinder_violation(PA, rows, ca, axes), _cylinder_violation(PL, rows, cl, axes)
+            )
     if lim["separation"] is not None and XA.shape[0] > 1:
         b = XA.shape[0]
         worst = 0.0

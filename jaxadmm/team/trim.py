@@ -51,7 +51,7 @@ def _layout(team):
 def _unpack(team, theta):
     quad, n_act, n_tilt = _layout(team)
     rows = theta.reshape(team.num_agents, n_act + n_tilt + 1)
-    return rows[:, :n_act], rows[:, n_act:n_act + n_tilt], rows[:, n_act + n_tilt]
+    return rows[:, :n_act], rows[:, n_act : n_act + n_tilt], rows[:, n_act + n_tilt]
 
 
 def cable_inputs(team, tensions, positions, load_position):
@@ -80,8 +80,9 @@ def _residual(team, agent_params, load_params, positions, load_position, theta):
     XA = jax.vmap(agent_state)(positions, tilt if quad else jnp.zeros((b, 0)))
     xl = jnp.concatenate([load_position, zeros])
     w_agent = load_position if team.cable_model == "tension" else jnp.zeros((0,), theta.dtype)
-    w_load = positions.reshape(-1) if team.cable_model == "tension" \
-        else jnp.zeros((0,), theta.dtype)
+    w_load = (
+        positions.reshape(-1) if team.cable_model == "tension" else jnp.zeros((0,), theta.dtype)
+    )
     fa = jax.vmap(lambda p, x, u: team.agent.continuous(p, x, u, w_agent))(agent_params, XA, UA)
     fl = team.load.continuous(load_params, xl, UL, w_load)
     acc = fa[:, 7:] if quad else fa[:, d:]
@@ -110,8 +111,17 @@ def static_estimate(team, agent_masses, load_mass, offsets, gravity):
     return np.concatenate(rows)
 
 
-def hover_trim(team, agent_params, load_params, offsets, agent_masses, load_mass, gravity,
-               tolerance=1e-12, max_iterations=50) -> Trim:
+def hover_trim(
+    team,
+    agent_params,
+    load_params,
+    offsets,
+    agent_masses,
+    load_mass,
+    gravity,
+    tolerance=1e-12,
+    max_iterations=50,
+) -> Trim:
     """Solve r(θ) = 0 from the static estimate (float64, NumPy in, NumPy out).
 
     agent_params: stacked agent parameters (b leading); offsets: (b, d) agent minus load

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxadmm.models import quaternion
+from jaxadmm.core import quaternion
 
 
 class QuadraticCost(NamedTuple):
@@ -62,8 +62,17 @@ def error_dim(nx: int, quaternion_start: int | None) -> int:
     return nx - 1 if quaternion_start is not None else nx
 
 
-def quadratic_cost(Q, R, Qf, x_ref, u_ref, quaternion_start: int | None = None, dtype=None,
-                   waypoint=None, waypoint_weight=None):
+def quadratic_cost(
+    Q,
+    R,
+    Qf,
+    x_ref,
+    u_ref,
+    quaternion_start: int | None = None,
+    dtype=None,
+    waypoint=None,
+    waypoint_weight=None,
+):
     """Build a QuadraticCost; Q, R, Qf as in `weight_matrix`, x_ref: (N, nx), u_ref: (N-1, nu).
 
     quaternion_start: index of the quaternion in x for the attitude-error option, else None
@@ -81,7 +90,8 @@ def quadratic_cost(Q, R, Qf, x_ref, u_ref, quaternion_start: int | None = None, 
         x_ref=x_ref,
         u_ref=u_ref,
         waypoint=None if waypoint is None else jnp.asarray(waypoint, dtype=x_ref.dtype),
-        waypoint_sqrt_weight=None if waypoint is None
+        waypoint_sqrt_weight=None
+        if waypoint is None
         else jnp.sqrt(jnp.asarray(waypoint_weight, dtype=x_ref.dtype)),
     )
 
@@ -99,8 +109,13 @@ def stage_residual(cost: QuadraticCost, k, x, u, dt, quaternion_start: int | Non
     """r_k with ½‖r_k‖² = dt·[½ eᵀQe + ½ ΔuᵀRΔu]. -> (ne + nu,)."""
     e = state_error(x, cost.x_ref[k], quaternion_start)
     s = jnp.sqrt(dt)
-    return jnp.concatenate([s * (cost.Q_sqrt @ e), s * (cost.R_sqrt @ (u - cost.u_ref[k])),
-                            waypoint_residual(cost, k, x)])
+    return jnp.concatenate(
+        [
+            s * (cost.Q_sqrt @ e),
+            s * (cost.R_sqrt @ (u - cost.u_ref[k])),
+            waypoint_residual(cost, k, x),
+        ]
+    )
 
 
 def waypoint_residual(cost: QuadraticCost, k, x):

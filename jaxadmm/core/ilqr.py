@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxadmm.status import Status
+from jaxadmm.core.status import Status
 
 
 class Settings(NamedTuple):
@@ -44,7 +44,7 @@ class Settings(NamedTuple):
     accept_low: Any = 1e-8
     accept_high: Any = 10.0
     rho_initial: Any = 0.0
-    rho_floor: Any = 1e-8       # ρ below this after a decrease is set to 0 (no regularisation)
+    rho_floor: Any = 1e-8  # ρ below this after a decrease is set to 0 (no regularisation)
     rho_fail_minimum: Any = 1e-6  # first nonzero ρ after a failure
     rho_decrease: Any = 1.6
     rho_increase: Any = 10.0
@@ -134,10 +134,10 @@ def backward_pass(lin: Linearization, rho):
     ΔJ(α) ≈ α dV[0] + α² dV[1], and ok: () whether every Quu + ρI was positive definite.
     """
     nx = lin.A.shape[-1]
-    Jr = jnp.concatenate([lin.Rx, lin.Ru], axis=-1)                 # (N-1, nr, nx+nu)
-    H = jnp.einsum("kri,krj->kij", Jr, Jr)                          # (N-1, nx+nu, nx+nu)
-    g = jnp.einsum("kri,kr->ki", Jr, lin.r)                         # (N-1, nx+nu)
-    F = jnp.concatenate([lin.A, lin.B], axis=-1)                    # (N-1, nx, nx+nu)
+    Jr = jnp.concatenate([lin.Rx, lin.Ru], axis=-1)  # (N-1, nr, nx+nu)
+    H = jnp.einsum("kri,krj->kij", Jr, Jr)  # (N-1, nx+nu, nx+nu)
+    g = jnp.einsum("kri,kr->ki", Jr, lin.r)  # (N-1, nx+nu)
+    F = jnp.concatenate([lin.A, lin.B], axis=-1)  # (N-1, nx, nx+nu)
     V = jnp.concatenate([lin.RNx.T @ lin.RNx, (lin.RNx.T @ lin.rN)[:, None]], axis=1)
 
     def step(V, z):
@@ -149,12 +149,13 @@ def backward_pass(lin: Linearization, rho):
         Qxx, Qux, Quu = Q[:nx, :nx], Q[nx:, :nx], Q[nx:, nx:]
         Qx, Qu = q[:nx], q[nx:]
         Lc = jnp.linalg.cholesky(Quu + rho * jnp.eye(Quu.shape[0], dtype=Quu.dtype))
-        rhs = jnp.concatenate([Qux, Qu[:, None]], axis=1)           # (nu, nx+1)
-        G = -jax.scipy.linalg.cho_solve((Lc, True), rhs)            # [K d]
+        rhs = jnp.concatenate([Qux, Qu[:, None]], axis=1)  # (nu, nx+1)
+        G = -jax.scipy.linalg.cho_solve((Lc, True), rhs)  # [K d]
         K, d = G[:, :nx], G[:, nx]
         T = Quu @ G + rhs
-        V = jnp.concatenate([Qxx, Qx[:, None]], axis=1) + jnp.concatenate([K.T, Qux.T], 1) @ \
-            jnp.concatenate([T, G], 0)
+        V = jnp.concatenate([Qxx, Qx[:, None]], axis=1) + jnp.concatenate(
+            [K.T, Qux.T], 1
+        ) @ jnp.concatenate([T, G], 0)
         V = V.at[:, :nx].set(0.5 * (V[:, :nx] + V[:, :nx].T))
         dV = jnp.stack([d @ Qu, 0.5 * d @ (Quu @ d)])
         return V, (K, d, dV, jnp.all(jnp.isfinite(Lc)))
@@ -201,7 +202,9 @@ def _iterate(problem, data, settings: Settings, s: _State) -> _State:
     Xs, Us, Js = jax.vmap(trial)(alphas)
     expected = -(alphas * dV[0] + alphas**2 * dV[1])
     ratio = (s.cost - Js) / expected
-    passes = ok & jnp.isfinite(Js) & (ratio >= settings.accept_low) & (ratio <= settings.accept_high)
+    passes = (
+        ok & jnp.isfinite(Js) & (ratio >= settings.accept_low) & (ratio <= settings.accept_high)
+    )
     best = jnp.argmin(jnp.where(passes, Js, jnp.inf))
     accepted = jnp.any(passes)
 
@@ -210,8 +213,9 @@ def _iterate(problem, data, settings: Settings, s: _State) -> _State:
     new_cost = jnp.where(accepted, Js[best], s.cost)
     small_change = accepted & (jnp.abs(s.cost - new_cost) <= tol)
 
-    rho_up = jnp.minimum(jnp.maximum(s.rho * settings.rho_increase, settings.rho_fail_minimum),
-                         settings.rho_max)
+    rho_up = jnp.minimum(
+        jnp.maximum(s.rho * settings.rho_increase, settings.rho_fail_minimum), settings.rho_max
+    )
     rho_down = s.rho / settings.rho_decrease
     rho_down = jnp.where(rho_down < settings.rho_floor, 0.0, rho_down)
     rho = jnp.where(accepted, rho_down, rho_up)
@@ -223,16 +227,28 @@ def _iterate(problem, data, settings: Settings, s: _State) -> _State:
     pick = lambda new, old: jnp.where(take, new, old)
     iteration = s.iteration + 1
     return _State(
-        X=pick(Xs[best], s.X), U=pick(Us[best], s.U), K=K, d=d,
-        cost=jnp.where(take, new_cost, s.cost), rho=rho, iteration=iteration,
+        X=pick(Xs[best], s.X),
+        U=pick(Us[best], s.U),
+        K=K,
+        d=d,
+        cost=jnp.where(take, new_cost, s.cost),
+        rho=rho,
+        iteration=iteration,
         status=status.astype(jnp.int32),
         history=s.history.at[s.iteration].set(jnp.where(take, new_cost, s.cost)),
     )
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "max_iterations"))
-def solve(problem, data, x0, U0, settings: Settings = Settings(), max_iterations: int = 100,
-          iteration_limit=None) -> Solution:
+def solve(
+    problem,
+    data,
+    x0,
+    U0,
+    settings: Settings = Settings(),
+    max_iterations: int = 100,
+    iteration_limit=None,
+) -> Solution:
     """Minimise J from the warm start U0: (N-1, nu) at the fixed initial state x0: (nx,).
 
     max_iterations (static) sizes the history; iteration_limit (an array, ≤ max_iterations)
@@ -247,19 +263,26 @@ def solve(problem, data, x0, U0, settings: Settings = Settings(), max_iterations
     dtype = X0.dtype
     finite = jnp.isfinite(J0) & jnp.all(jnp.isfinite(X0))
     init = _State(
-        X=X0, U=U0, K=jnp.zeros((U0.shape[0], nu, nx), dtype), d=jnp.zeros_like(U0),
-        cost=J0, rho=jnp.asarray(settings.rho_initial, dtype), iteration=jnp.int32(0),
+        X=X0,
+        U=U0,
+        K=jnp.zeros((U0.shape[0], nu, nx), dtype),
+        d=jnp.zeros_like(U0),
+        cost=J0,
+        rho=jnp.asarray(settings.rho_initial, dtype),
+        iteration=jnp.int32(0),
         status=jnp.where(finite, Status.RUNNING, Status.NONFINITE).astype(jnp.int32),
         history=jnp.full((max_iterations,), jnp.nan, dtype),
     )
 
-    limit = max_iterations if iteration_limit is None else jnp.minimum(iteration_limit,
-                                                                         max_iterations)
+    limit = (
+        max_iterations if iteration_limit is None else jnp.minimum(iteration_limit, max_iterations)
+    )
 
     def cond(s):
         return (s.status == Status.RUNNING) & (s.iteration < limit)
 
     s = lax.while_loop(cond, functools.partial(_iterate, problem, data, settings), init)
     status = jnp.where(s.status == Status.RUNNING, Status.MAX_ITERATIONS, s.status)
-    return Solution(s.X, s.U, s.K, s.d, s.cost, s.iteration, status.astype(jnp.int32), s.rho,
-                    s.history)
+    return Solution(
+        s.X, s.U, s.K, s.d, s.cost, s.iteration, status.astype(jnp.int32), s.rho, s.history
+    )

@@ -1,0 +1,266 @@
+"""Building a team problem (Team, TeamData, initial guess) from a validated `Config`."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxadmm.core import costs
+from jaxadmm.models import (
+    Quadrotor,
+    default_gravity,
+    double_integrator,
+    point_mass_params,
+    quadrotor_params,
+)
+from jaxadmm.models.body_problem import BodyData
+from jaxadmm.team import environment as envm
+from jaxadmm.team import trim
+from jaxadmm.team.model import Team, TeamData, formation_offsets, static_cable_forces
+
+
+def precision(config):
+    """The JAX precision context of a config's solve: 64-bit floats on exactly when
+    problem.dtype is "float64" (the package never changes JAX's global setting; every array
+    of a solve is built and traced inside this context)."""
+    return jax.enable_x64(config.problem["dtype"] == "float64")
+
+
+class Guess(NamedTuple):
+    """Initial controls: UL: (N-1, nuL), UA: (b, N-1, nu)."""
+
+    UL: jax.Array
+    UA: jax.Array
+
+
+def limits_from_config(config) -> envm.Limits:
+    lim, ob = config.limits, config.obstacles
+    return envm.Limits(
+        thrust=lim["thrust_min"] is not None or lim["thrust_max"] is not None,
+        floor=lim["floor"] is not None,
+        ceiling=lim["ceiling"] is not None,
+        vertical_cylinders=len(ob["vertical"] or []),
+        horizontal_cylinders=len(ob["horizontal"] or []),
+        tension=lim["taut_cables"],
+        separation=lim["separation"] is not None,
+    )
+
+
+def environment_from_config(config, dtype) -> envm.Environment:
+    lim, ob = config.limits, config.obstacles
+    val = lambda v, default: default if v is None else v
+    return envm.environment(
+        thrust_min=val(lim["thrust_min"], -np.inf),
+        thrust_max=val(lim["thrust_max"], np.inf),
+        floor=val(lim["floor"], -np.inf),
+        ceiling=val(lim["ceiling"], np.inf),
+        separation=val(lim["separation"], 0.0),
+        vertical=np.array(ob["vertical"] or np.zeros((0, 3))),
+        horizontal=np.array(ob["horizontal"] or np.zeros((0, 3))),
+        agent_clearance=config.clearance("agent"),
+        load_clearance=config.clearance("load"),
+        dtype=dtype,
+    )
+
+
+def _waypoints(config, N):
+    """(load (N, d), agents (b, N, d), weight (N,)) or None."""
+    wp = config.waypoint
+    if wp["knot"] is None:
+        return None
+    k = wp["knot"] - 1
+    weight = np.zeros(N)
+    weight[k] = wp["weight"]
+    load = np.zeros((N, len(wp["load"])))
+    load[k] = wp["load"]
+    agents = np.zeros((len(wp["agents"]), N, 3))
+    agents[:, k] = wp["agents"]
+    return load, agents, weight
+
+
+def from_config(config):
+    """Team, TeamData and the initial guess of a validated `config.Config`."""
+    p, fm, lo, ag, so = config.problem, config.formation, config.load, config.agent, config.solver
+    dtype = jnp.float64 if p["dtype"] == "float64" else jnp.float32
+    d, b, N = p["dim"], p["num_agents"], p["knots"]
+    dt = config.dt
+    if p["agent"] == "quadrotor":
+        agent = Quadrotor(cable_model=p["cable_model"])
+    else:
+        agent = double_integrator(d, p["cable_model"])
+    team = Team(
+        agent,
+        b,
+        p["integrator"],
+        p["attitude_error"],
+        p["terminal_goal"],
+        p["load_terminal_goal"],
+        limits_from_config(config),
+        so["position_copies"] and p["cable_model"] == "tension",
+    )
+    gravity = np.array(default_gravity(d))
+
+    # geometry
+    offsets = formation_offsets(d, b, fm["radius"], fm["height"], fm["azimuth_offset"])
+    load_start = np.zeros(d) if fm["load_start"] is None else np.array(fm["load_start"])
+    load_goal = (
+        load_start + np.eye(d)[0] * 10.0 if fm["load_goal"] is None else np.array(fm["load_goal"])
+    )
+    if fm["cable_length"] is None:
+        lengths = np.linalg.norm(offsets, axis=1)
+    else:
+        lengths = np.broadcast_to(np.array(fm["cable_length"], float), (b,)).copy()
+
+    # parameters (report_compat: R19's code had no load gravity in the quadrotor case and
+    # ignored the third cable's force on the load in the 3-D double-integrator case)
+    compat = p["report_compat"]
+    load_gravity = np.zeros(d) if (compat and p["agent"] == "quadrotor") else gravity
+    mask = np.ones(b)
+    if compat and p["agent"] == "double_integrator" and d == 3 and b >= 3:
+        mask[2] = 0.0
+    load_params = point_mass_params(d, lo["mass"], b, tuple(load_gravity), tuple(mask), dtype)
+    masses = np.broadcast_to(np.array(ag["mass"], float), (b,))
+    if p["agent"] == "quadrotor":
+        plist = [
+            quadrotor_params(m, ag["inertia"], ag["arm_length"], ag["km"], tuple(gravity), dtype)
+            for m in masses
+        ]
+    else:
+        plist = [point_mass_params(d, m, 1, tuple(gravity), None, dtype) for m in masses]
+    agent_params = jax.tree.map(lambda *a: jnp.stack(a), *plist)
+
+    # hover trim (controls and quadrotor attitudes holding every body still)
+    hover = None
+    if p["hover_reference"] or so["initial_guess"] == "trim":
+        hover = trim.hover_trim(
+            team, agent_params, load_params, offsets, masses, lo["mass"], gravity
+        )
+    attitudes = (
+        hover.attitudes
+        if (hover is not None and p["hover_reference"])
+        else np.tile([1.0, 0, 0, 0], (b, 1))
+    )
+
+    # states
+    x0L = np.concatenate([load_start, np.zeros(d)])
+    xgL = np.concatenate([load_goal, np.zeros(d)])
+
+    def agent_state(pos, q):
+        if p["agent"] == "quadrotor":
+            return np.concatenate([pos, q, np.zeros(6)])
+        return np.concatenate([pos, np.zeros(d)])
+
+    x0A = np.stack([agent_state(load_start + o, q) for o, q in zip(offsets, attitudes)])
+    xgA = np.stack([agent_state(load_goal + o, q) for o, q in zip(offsets, attitudes)])
+
+    # costs (control references: zero, or the hover trim)
+    qs = team.agent_problem.quaternion_start
+    nuL, nu = team.load.nu, agent.nu
+    uL_ref = np.zeros(nuL) if not p["hover_reference"] else hover.UL
+    uA_ref = np.zeros((b, nu)) if not p["hover_reference"] else hover.UA
+    wps = _waypoints(config, N)
+    wl = {} if wps is None else dict(waypoint=wps[0], waypoint_weight=wps[2])
+    load_cost = costs.quadratic_cost(
+        lo["Q"],
+        lo["R"],
+        lo["Qf"],
+        np.tile(xgL, (N, 1)),
+        np.tile(uL_ref, (N - 1, 1)),
+        None,
+        dtype,
+        **wl,
+    )
+    agent_costs = [
+        costs.quadratic_cost(
+            ag["Q"],
+            ag["R"],
+            ag["Qf"],
+            np.tile(xg, (N, 1)),
+            np.tile(uA_ref[i], (N - 1, 1)),
+            qs,
+            dtype,
+            **({} if wps is None else dict(waypoint=wps[1][i], waypoint_weight=wps[2])),
+        )
+        for i, xg in enumerate(xgA)
+    ]
+    agent_cost = jax.tree.map(lambda *a: jnp.stack(a), *agent_costs)
+
+    dt_arr = jnp.asarray(dt, dtype)
+    data = TeamData(
+        load=BodyData(load_params, load_cost, dt_arr, jnp.zeros((N - 1, team.load.nw), dtype)),
+        agents=BodyData(
+            agent_params,
+            agent_cost,
+            jnp.full((b,), dt, dtype),
+            jnp.zeros((b, N - 1, agent.nw), dtype),
+        ),
+        cable_length=jnp.asarray(lengths, dtype),
+        x0_load=jnp.asarray(x0L, dtype),
+        x0_agents=jnp.asarray(x0A, dtype),
+        env=environment_from_config(config, dtype),
+    )
+    if so["initial_guess"] == "trim":
+        guess = Guess(np.tile(hover.UL, (N - 1, 1)), np.repeat(hover.UA[:, None], N - 1, axis=1))
+    else:
+        guess = initial_guess(
+            team,
+            offsets,
+            masses,
+            lo["mass"],
+            gravity,
+            load_gravity,
+            N,
+            so["initial_guess"],
+            so["initial_control"],
+            so["seed"],
+        )
+    return team, data, Guess(jnp.asarray(guess.UL, dtype), jnp.asarray(guess.UA, dtype))
+
+
+def initial_guess(
+    team: Team, offsets, agent_masses, load_mass, gravity, load_gravity, N, kind, value=0.0, seed=0
+) -> Guess:
+    """Initial controls (NumPy).
+
+    static: the cables hold the load still (minimum-norm tensions along the cables); each agent
+      carries its weight plus the vertical part of its cable's pull, so every body hovers and
+      only the horizontal Newton's-third-law mismatch is violated at the start.
+    hover: agents carry their own weight only, cable inputs zero (R19's quadrotor guess).
+    constant: every control equals `value` (R19 2-D guess: 5). uniform: U[0, 1), seeded.
+    """
+    b, d = team.num_agents, team.dim
+    agent, nuL = team.agent, team.load.nu
+    if kind == "constant":
+        return Guess(np.full((N - 1, nuL), value), np.full((b, N - 1, agent.nu), value))
+    if kind == "uniform":
+        rng = np.random.default_rng(seed)
+        return Guess(rng.uniform(size=(N - 1, nuL)), rng.uniform(size=(b, N - 1, agent.nu)))
+    up = np.eye(d)[-1]
+    g = np.linalg.norm(gravity)
+    if kind == "static":
+        forces, tensions = static_cable_forces(
+            offsets, load_mass, load_gravity if np.any(load_gravity) else gravity
+        )
+        if not np.any(load_gravity):
+            forces, tensions = forces * 0.0, tensions * 0.0
+    else:
+        forces, tensions = np.zeros((b, d)), np.zeros(b)
+    UA = np.zeros((b, N - 1, agent.nu))
+    UL = np.zeros((N - 1, nuL))
+    for i in range(b):
+        pull_down = max(forces[i] @ up, 0.0)  # vertical pull of cable i on agent i
+        lift = agent_masses[i] * g + pull_down
+        if isinstance(agent, Quadrotor):
+            UA[i, :, :4] = lift / 4
+        else:
+            UA[i, :, :d] = lift * up
+        if team.cable_model == "force":
+            UA[i, :, agent.n_act :] = -(forces[i] @ up) * up
+            UL[:, i * d : (i + 1) * d] = forces[i]
+        else:
+            UA[i, :, agent.n_act] = tensions[i]
+            UL[:, i] = tensions[i]
+    return Guess(UL, UA)

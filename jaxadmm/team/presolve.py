@@ -1,0 +1,165 @@
+"""Presolves that give ADMM its first trajectories: the load solved alone with its agents
+carried rigidly in formation (`LoadAlone`), or the same under the whole team's cost
+(`TeamCarried`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxadmm.core import auglag, integrators
+from jaxadmm.models import Quadrotor
+from jaxadmm.models.body_problem import BodyData
+from jaxadmm.team import environment as envm
+from jaxadmm.team import model as tm
+
+
+class CarriedAgents(NamedTuple):
+    """body: the agents' BodyData (leading axis b); x0: (b, nx) their initial states."""
+
+    body: BodyData
+    x0: jax.Array
+
+
+class LoadAloneData(NamedTuple):
+    """body: the load's BodyData; offsets: (b, d) agent minus load positions of the formation;
+    env: the Environment; agents: CarriedAgents (used by `carried_agents`)."""
+
+    body: BodyData
+    offsets: jax.Array
+    env: Any
+    agents: CarriedAgents | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadAlone:
+    """The load on its own, its agents carried rigidly in the formation (the cable directions
+    constant): min J_L s.t. its goal and local constraints (an `auglag` problem). Its solution
+    is a fast, physically sensible first trajectory for the whole team."""
+
+    team: tm.Team
+
+    def dynamics(self, d: LoadAloneData, k, x, u):
+        t = self.team
+        ends = x[None, : t.dim] + d.offsets
+        w = ends.reshape(-1) if t.cable_model == "tension" else jnp.zeros((0,), x.dtype)
+        return integrators.discrete_step(t.load, t.integrator, d.body.params, x, u, w, d.body.dt)
+
+    def stage_residual(self, d: LoadAloneData, k, x, u):
+        return self.team.load_problem.stage_residual(d.body, k, x, u)
+
+    def terminal_residual(self, d: LoadAloneData, x):
+        return self.team.load_problem.terminal_residual(d.body, x)
+
+    def stage_eq(self, d, k, x, u):
+        return jnp.zeros((0,), x.dtype)
+
+    def stage_ineq(self, d: LoadAloneData, k, x, u):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), x.dtype)
+        return envm.load_stage(t.limits, d.env, t.load, k, x, u)
+
+    def terminal_eq(self, d: LoadAloneData, x):
+        if not self.team.load_has_goal:
+            return jnp.zeros((0,), x.dtype)
+        return x - d.body.cost.x_ref[-1]
+
+    def terminal_ineq(self, d: LoadAloneData, x):
+        t = self.team
+        if not t.limits.any:
+            return jnp.zeros((0,), x.dtype)
+        return envm.load_terminal(t.limits, d.env, t.load, x)
+
+
+def carried_agents(team: tm.Team, d: LoadAloneData, x_load, u_load, level: bool = False):
+    """The agents carried rigidly with the load at one knot: the states and controls that
+    make every agent i move exactly with the load (x_load: (nxL,), u_load: (nuL,)).
+
+    f_i: the force of cable i on the load (force model: u_load's columns; tension model:
+    γ_i along the formation's cable direction); a_L = g_L + Σ_i mask_i f_i / m_L. Agent i is
+    pulled by −f_i, so its actuators must supply F_i = m_i (a_L − g_i) + f_i. A double
+    integrator's actuation is F_i; a quadrotor's four rotors carry |F_i|/4 each (its tilt is
+    not modelled: attitude and body rates stay at x0), or with `level` the vertical part
+    F_i,z/4, what its level rollout can use (the warm start handed to ADMM: thrust for the
+    horizontal part would only lift a level quadrotor). -> xa: (b, nx), ua: (b, nu).
+    """
+    t, b, dim = team, team.num_agents, team.dim
+    P = d.body.params
+    if t.cable_model == "force":
+        f = u_load.reshape(b, dim)
+        cable = -f
+    else:
+        f = u_load[:, None] * d.offsets / jnp.linalg.norm(d.offsets, axis=1, keepdims=True)
+        cable = u_load[:, None]
+    acc = P.gravity + jnp.sum(P.cable_mask[:, None] * f, axis=0) / P.mass
+    A = d.agents.body.params
+    F = A.mass[:, None] * (acc[None] - A.gravity) + f
+    if isinstance(t.agent, Quadrotor):
+        if level:  # what a level rotor disc can carry: the vertical part
+            thrust = F[:, 2]
+        else:
+            thrust = jnp.sqrt(jnp.sum(F**2, axis=1) + 1e-12)
+        act = jnp.broadcast_to(thrust[:, None] / 4, (b, 4))
+        v0 = 7
+    else:
+        act, v0 = F, dim
+    xa = d.agents.x0.at[:, :dim].set(x_load[None, :dim] + d.offsets)
+    xa = xa.at[:, v0 : v0 + dim].set(jnp.broadcast_to(x_load[None, dim : 2 * dim], (b, dim)))
+    return xa, jnp.concatenate([act, cable], axis=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class TeamCarried(LoadAlone):
+    """`LoadAlone` with the whole team's cost: the load's residuals and every agent's at the
+    states and controls that carry it rigidly with the load (`carried_agents`). Its solution
+    is the best rigid-formation motion of the team (for double integrators an exact team
+    trajectory), so ADMM starts where the agents' costs have already shaped the load's path."""
+
+    def stage_residual(self, d: LoadAloneData, k, x, u):
+        xa, ua = carried_agents(self.team, d, x, u)
+        ra = jax.vmap(lambda body, xi, ui: self.team.agent_problem.stage_residual(body, k, xi, ui))(
+            d.agents.body, xa, ua
+        )
+        return jnp.concatenate([super().stage_residual(d, k, x, u), ra.reshape(-1)])
+
+    def terminal_residual(self, d: LoadAloneData, x):
+        xa, _ = carried_agents(self.team, d, x, jnp.zeros((self.team.load.nu,), x.dtype))
+        ra = jax.vmap(self.team.agent_problem.terminal_residual)(d.agents.body, xa)
+        return jnp.concatenate([super().terminal_residual(d, x), ra.reshape(-1)])
+
+
+PRESOLVES = ("none", "load", "team")
+
+
+def presolve_load(
+    team: tm.Team, data: tm.TeamData, UL0, UA0, max_outer_iterations: int = 10, cost: str = "load"
+):
+    """Initial trajectories for ADMM: the load solved alone (`LoadAlone`, cost "load") or with
+    the carried agents' costs (`TeamCarried`, cost "team"), the agents placed around it in the
+    formation (positions and velocities of the load plus their offsets), their cable inputs set
+    to the load's (and, for "team", their actuation to `carried_agents`' with level=True).
+    -> (XL, XA), UL, UA."""
+    offsets = data.x0_agents[:, : team.dim] - data.x0_load[None, : team.dim]
+    problem = TeamCarried(team) if cost == "team" else LoadAlone(team)
+    agents = CarriedAgents(data.agents, data.x0_agents)
+    d = LoadAloneData(data.load, offsets, data.env, agents)
+    pre = auglag.solve(
+        problem,
+        d,
+        data.x0_load,
+        UL0,
+        auglag.Settings(constraint_tolerance=1e-6),
+        max_outer_iterations,
+        100,
+    )
+    XA, UA = jax.vmap(lambda x, u: carried_agents(team, d, x, u, level=True))(pre.X[:-1], pre.U)
+    XAN, _ = carried_agents(team, d, pre.X[-1], pre.U[-1])
+    XA = jnp.concatenate([jnp.transpose(XA, (1, 0, 2)), XAN[:, None]], axis=1)
+    UA = jnp.transpose(UA, (1, 0, 2))
+    if cost != "team":  # the agents' own actuation guess is kept
+        UA = UA.at[:, :, : team.agent.n_act].set(UA0[:, :, : team.agent.n_act])
+    return (pre.X, XA), pre.U, UA

@@ -1,0 +1,187 @@
+"""The ADMM subproblems: agent i (the load fixed) and the load (the agents fixed), each an
+iLQR problem whose residuals carry the augmented-Lagrangian terms of its coupling rows."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxadmm.core import constraints as cons
+from jaxadmm.core import ilqr, integrators
+from jaxadmm.models.body_problem import BodyData
+from jaxadmm.team import environment as envm
+from jaxadmm.team import model as tm
+from jaxadmm.team.copies import copy_rows, copy_width
+from jaxadmm.team.duals import Duals
+
+
+class AgentData(NamedTuple):
+    """One agent's subproblem. body: its BodyData; index: (); length: (); XL: (N, nxL),
+    UL: (N-1, nuL) the load's latest trajectory; others: (b, N, d) every agent's positions of
+    the previous outer iteration (separation); env: the Environment; lam, mu: its slice of
+    the Duals (stage (N-1, nc), terminal (1,), goal (nx,) or (0,), ineq (N-1, na),
+    ineq_N (naN,), copies (N-1, 2w)). Controls are the ADMM controls (with copies)."""
+
+    body: BodyData
+    index: jax.Array
+    length: jax.Array
+    XL: jax.Array
+    UL: jax.Array
+    others: jax.Array
+    env: Any
+    lam: tuple
+    mu: tuple
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentSubproblem:
+    """min J_i + AL terms of agent i's coupling (and goal) constraints, the load fixed."""
+
+    team: tm.Team
+
+    def dynamics(self, d: AgentData, k, x, v):
+        t = self.team
+        # w: the load position, the agent's own copy of it or the load's latest trajectory
+        u = v[: t.agent.nu]
+        w = v[t.agent.nu :] if copy_width(t) else tm.agent_exogenous(t, d.XL[k])
+        return integrators.discrete_step(t.agent, t.integrator, d.body.params, x, u, w, d.body.dt)
+
+    def stage_residual(self, d: AgentData, k, x, v):
+        t = self.team
+        u = v[: t.agent.nu]
+        c = tm.stage_coupling(t, d.length, d.index, x, u, d.XL[k], d.UL[k, : t.load.nu])
+        parts = [
+            t.agent_problem.stage_residual(d.body, k, x, u),
+            cons.eq_residual(c, d.lam[0][k], d.mu[0][k]),
+        ]
+        if copy_width(t):
+            cp = copy_rows(t, d.index, x, v, d.XL[k], d.UL[k])
+            parts.append(cons.eq_residual(cp, d.lam[5][k], d.mu[5][k]))
+        if t.limits.any:
+            h = envm.agent_stage(t.limits, d.env, t.agent, k, x, u, d.index, d.others[:, k])
+            parts.append(cons.ineq_residual(h, d.lam[3][k], d.mu[3][k]))
+        return jnp.concatenate(parts)
+
+    def terminal_residual(self, d: AgentData, x):
+        t = self.team
+        c = tm.terminal_coupling(t, d.length, x, d.XL[-1])
+        goal = x - d.body.cost.x_ref[-1] if t.terminal_goal else jnp.zeros((0,), x.dtype)
+        parts = [
+            t.agent_problem.terminal_residual(d.body, x),
+            cons.eq_residual(c, d.lam[1], d.mu[1]),
+            cons.eq_residual(goal, d.lam[2], d.mu[2]),
+        ]
+        if t.limits.any:
+            h = envm.agent_terminal(t.limits, d.env, t.agent, x, d.index, d.others[:, -1])
+            parts.append(cons.ineq_residual(h, d.lam[4], d.mu[4]))
+        return jnp.concatenate(parts)
+
+    def objective_constant(self, d: AgentData):
+        return sum(cons.residual_constant(l, m) for l, m in zip(d.lam, d.mu))
+
+
+class LoadData(NamedTuple):
+    """The load's subproblem. body: its BodyData; lengths: (b,); XA: (b, N, nx),
+    UA: (b, N-1, nu) the agents' latest trajectories; env: the Environment; lam, mu: Duals."""
+
+    body: BodyData
+    lengths: jax.Array
+    XA: jax.Array
+    UA: jax.Array
+    env: Any
+    lam: Duals
+    mu: Duals
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadSubproblem:
+    """min J_L + AL terms of every coupling constraint (and its goal), the agents fixed."""
+
+    team: tm.Team
+
+    def dynamics(self, d: LoadData, k, x, v):
+        t = self.team
+        # w: the agents' positions, the load's copies of them or their latest trajectories
+        u = v[: t.load.nu]
+        w = v[t.load.nu :] if copy_width(t) else tm.load_exogenous(t, d.XA[:, k])
+        return integrators.discrete_step(t.load, t.integrator, d.body.params, x, u, w, d.body.dt)
+
+    def stage_residual(self, d: LoadData, k, x, v):
+        t = self.team
+        u = v[: t.load.nu]
+        idx = jnp.arange(t.num_agents)
+        c = jax.vmap(lambda i, ell, xa, ua: tm.stage_coupling(t, ell, i, xa, ua, x, u))(
+            idx, d.lengths, d.XA[:, k], d.UA[:, k, : t.agent.nu]
+        )
+        al = cons.eq_residual(c, d.lam.stage[:, k], d.mu.stage[:, k])
+        parts = [t.load_problem.stage_residual(d.body, k, x, u), al.reshape(-1)]
+        if copy_width(t):
+            cp = jax.vmap(lambda i, xa, ua: copy_rows(t, i, xa, ua, x, v))(
+                idx, d.XA[:, k], d.UA[:, k]
+            )
+            parts.append(cons.eq_residual(cp, d.lam.copies[:, k], d.mu.copies[:, k]).reshape(-1))
+        if t.limits.any:
+            h = envm.load_stage(t.limits, d.env, t.load, k, x, u)
+            parts.append(cons.ineq_residual(h, d.lam.load_ineq[k], d.mu.load_ineq[k]))
+        return jnp.concatenate(parts)
+
+    def terminal_residual(self, d: LoadData, x):
+        t = self.team
+        c = jax.vmap(lambda ell, xa: tm.terminal_coupling(t, ell, xa, x))(d.lengths, d.XA[:, -1])
+        goal = x - d.body.cost.x_ref[-1] if t.load_has_goal else jnp.zeros((0,), x.dtype)
+        parts = [
+            t.load_problem.terminal_residual(d.body, x),
+            cons.eq_residual(c, d.lam.terminal, d.mu.terminal).reshape(-1),
+            cons.eq_residual(goal, d.lam.goal_load, d.mu.goal_load),
+        ]
+        if t.limits.any:
+            h = envm.load_terminal(t.limits, d.env, t.load, x)
+            parts.append(cons.ineq_residual(h, d.lam.load_ineq_N, d.mu.load_ineq_N))
+        return jnp.concatenate(parts)
+
+    def objective_constant(self, d: LoadData):
+        lam, mu = d.lam, d.mu
+        return sum(
+            cons.residual_constant(getattr(lam, f), getattr(mu, f))
+            for f in ("stage", "terminal", "goal_load", "copies", "load_ineq", "load_ineq_N")
+        )
+
+
+def _agent_data(team: tm.Team, data: tm.TeamData, XL, UL, XA, lam: Duals, mu: Duals) -> AgentData:
+    """Every agent's subproblem data (leading axis b; the env and others shared)."""
+    b = data.cable_length.shape[0]
+    fields = ("stage", "terminal", "goal_agents", "agents_ineq", "agents_ineq_N", "copies")
+    bcast = lambda a: jnp.broadcast_to(a, (b,) + a.shape)
+    return AgentData(
+        data.agents,
+        jnp.arange(b),
+        data.cable_length,
+        bcast(XL),
+        bcast(UL),
+        bcast(XA[:, :, : team.dim]),
+        jax.tree.map(bcast, data.env),
+        tuple(getattr(lam, f) for f in fields),
+        tuple(getattr(mu, f) for f in fields),
+    )
+
+
+def solve_agents(team, data, XL, UL, XA, lam, mu, UA, settings, cap, inner_max_iterations):
+    """All agent subproblems as one vmapped iLQR call (XA: the agents' previous trajectories,
+    seen by the separation constraints). -> ilqr.Solution with a leading b."""
+    problem = AgentSubproblem(team)
+
+    def one(d, x0, U0):
+        return ilqr.solve(problem, d, x0, U0, settings.inner, inner_max_iterations, cap)
+
+    return jax.vmap(one)(_agent_data(team, data, XL, UL, XA, lam, mu), data.x0_agents, UA)
+
+
+def solve_load(team, data, XA, UA, lam, mu, UL, settings, cap, inner_max_iterations):
+    """The load subproblem. -> ilqr.Solution."""
+    d = LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
+    return ilqr.solve(
+        LoadSubproblem(team), d, data.x0_load, UL, settings.inner, inner_max_iterations, cap
+    )
