@@ -1,9 +1,9 @@
-"""Benchmark, all in one run on the same random 3-quadrotor formations (the batch issue's
-distribution: radius 0.7-1.2 m, height 1.0-1.6 m, load goal 5-15 m away in any horizontal
-direction): jaxadmm ADMM one problem at a time and batched, the jaxadmm joint solve one at a
-time, and CasADi + Ipopt on the same joint transcription (`pip install ".[bench]"`; skipped
-without casadi). Problems per second (compiled calls only, compile apart), success, and the
-cost gap to Ipopt on the problems both solved.
+"""Benchmark, all in one run on the same random 3-quadrotor formations (overlay
+configs/overlays/bench_formations.toml: radius 0.7-1.2 m, height 1.0-1.6 m, load goal 5-15 m
+away in any horizontal direction): jaxadmm ADMM one problem at a time and batched, the jaxadmm
+joint solve one at a time, and CasADi + Ipopt on the same joint transcription
+(`pip install ".[bench]"`; skipped without casadi). Problems per second (compiled calls only,
+compile apart), success, and the cost gap to Ipopt on the problems both solved.
 
     python experiments/bench.py                 # loop 32 problems, batches 1 16 256 1024
                                                 # (chunks of 64 lanes and the threaded loop;
@@ -11,9 +11,9 @@ cost gap to Ipopt on the problems both solved.
     python experiments/bench.py --loop 64 --sizes 1 16 256
     python experiments/bench.py --quick                 # 2 problems, batch of 2 (tests)
 
-An optax shooting baseline (L-BFGS on a penalised objective) was not added: on this problem
-class the penalty/shooting formulation needs its own tuning to be a fair comparison, and the
-Ipopt column already gives an exact joint reference.
+No optax shooting baseline (L-BFGS on a penalised objective): on this problem class the
+penalty/shooting formulation needs its own tuning to be a fair comparison, and the Ipopt
+column gives an exact joint reference.
 """
 
 from __future__ import annotations
@@ -22,24 +22,19 @@ import argparse
 import os
 import time
 
+import common
 import jax
 import numpy as np
-from bench_batch import loop_solves
-from benchtools import dump_rows
 
-import jaxadmm
 from jaxadmm.app import batch, build
 from jaxadmm.app import solve as solver
 from jaxadmm.core.status import Status
 from jaxadmm.team import joint
 from jaxadmm.team import model as tm
 
-RANGES = [
-    "batch.radius=[0.7, 1.2]",
-    "batch.height=[1.0, 1.6]",
-    "batch.goal_distance=[5, 15]",
-    "batch.goal_heading=[0, 6.283185]",
-]
+common.enable_x64()
+# the batch experiments' schedule and inner caps, the random formations
+OVERLAYS = (common.BATCH_TUNED, common.BATCH_CAPS, common.BENCH_FORMATIONS)
 
 
 def joint_loop(configs):
@@ -133,13 +128,13 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.quick:
         args.loop, args.sizes, args.refill_size = 2, [2], 2
-    config = jaxadmm.load_config(None, batch.TUNED + batch.BATCH_CAPS + RANGES)
+    config = common.load(None, OVERLAYS)
     M = max(args.loop, max(args.sizes))
     configs = batch.problem_configs(config, batch.sample_formations(config, M, args.seed))
     loop_cfgs = configs[: args.loop]
 
     ipopt = ipopt_loop(loop_cfgs)
-    admm_rows, admm_compile = loop_solves(loop_cfgs)
+    admm_rows, admm_compile = common.loop_solves(loop_cfgs)
     joint_rows, joint_compile = joint_loop(loop_cfgs)
     rows = []
     if ipopt is not None:
@@ -190,7 +185,7 @@ def main(argv=None):
             f"{r['median_cost_gap']:>+17.2%} {r['compile_s']:>9.1f} "
             f"{'' if busy is None else f'{busy:.0%}':>10}"
         )
-    dump_rows(args.json, rows)
+    common.dump_rows(args.json, rows)
     return rows
 
 

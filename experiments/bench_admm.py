@@ -10,25 +10,18 @@ measured in one run, with the ratios.
 from __future__ import annotations
 
 import argparse
-import pathlib
 import statistics
-import sys
 import time
 
-from benchtools import median_time
-from reproduce_r19 import COMMON, SCHEDULES
+import common
 
-import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.app import solve as solver
 from jaxadmm.team import admm, joint
 from jaxadmm.team import model as tm
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-# the tuned schedule of experiments/reproduce_r19.py, with its team presolve
-TUNED = COMMON + SCHEDULES["tuned"]
+common.enable_x64()
+QUICK = {"problem": {"knots": 6}}
 
 
 def jax_rows(config, repeats, methods=("admm", "admm-parallel", "joint"), label=""):
@@ -50,7 +43,7 @@ def jax_rows(config, repeats, methods=("admm", "admm-parallel", "joint"), label=
         t0 = time.perf_counter()
         compiled = fn.lower(team, data, guess.UL, guess.UA, st, **static).compile()
         t_compile = time.perf_counter() - t0
-        t, out = median_time(lambda: compiled(data, guess.UL, guess.UA, st), repeats)
+        t, out = common.median_time(lambda: compiled(data, guess.UL, guess.UA, st), repeats)
         if method == "joint":
             sol, XL, UL, XA, UA = out
         else:
@@ -72,7 +65,6 @@ def jax_rows(config, repeats, methods=("admm", "admm-parallel", "joint"), label=
 
 def ipopt_row(repeats):
     try:
-        sys.path.insert(0, str(ROOT / "experiments"))
         from baselines import ipopt_joint
     except ImportError as e:  # casadi missing
         print(f"(CasADi + Ipopt skipped: {e})")
@@ -96,13 +88,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=11)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--config", default=str(ROOT / "configs" / "r19_3quad.toml"))
+    ap.add_argument("--config", default=str(common.CONFIGS / "r19_3quad.toml"))
     args = ap.parse_args(argv)
     repeats = 1 if args.quick else args.repeats
-    config = jaxadmm.load_config(args.config, ["problem.knots=6"] if args.quick else [])
+    config = common.load(args.config, quick=QUICK if args.quick else None)
     rows = jax_rows(config, repeats)
     if not args.quick:
-        tuned = jaxadmm.load_config(args.config, TUNED)
+        tuned = common.load(args.config, common.SCHEDULES["tuned"])
         rows += jax_rows(tuned, repeats, ("admm", "admm-parallel"), " (tuned)")
     if not args.quick:
         r = ipopt_row(max(3, repeats // 2))

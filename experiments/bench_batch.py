@@ -1,10 +1,11 @@
 """Benchmark: problems per second of `jaxadmm.app.batch` (one compiled, vmapped ADMM solve over a
-problem axis) on perturbed 3-quadrotor formations (the built-in R19 C config) at batch sizes
-1, 16, 64 and 256, against the single-problem solve (`jaxadmm.solve`) run serially in a Python
-loop on the same problems with the same settings (`batch.TUNED` + `batch.BATCH_CAPS`), with the
-success rates. Everything is measured in one run; compile times are reported apart (each batch
-size is its own compiled shape; the loop compiles once). Solve times count the compiled calls
-only (host-side problem building excluded, in both).
+problem axis) on perturbed 3-quadrotor formations (the built-in R19 C config, overlay
+configs/overlays/batch_perturbed.toml) at batch sizes 1, 16, 64 and 256, against the
+single-problem solve (`jaxadmm.solve`) run serially in a Python loop on the same problems with
+the same settings (overlays batch_tuned.toml and batch_caps.toml), with the success rates.
+Everything is measured in one run; compile times are reported apart (each batch size is its
+own compiled shape; the loop compiles once). Solve times count the compiled calls only
+(host-side problem building excluded, in both).
 
     python experiments/bench_batch.py                   # sizes 1, 16, 64, 256
     python experiments/bench_batch.py --quick           # smoke run: size 4, N = 5, 20 outer iterations
@@ -16,58 +17,16 @@ from __future__ import annotations
 import argparse
 import time
 
-import jax
+import common
 import numpy as np
-from benchtools import dump_rows
 
-import jaxadmm
-from jaxadmm.app import batch, build
-from jaxadmm.app import solve as solver
-from jaxadmm.core.status import Status
-from jaxadmm.team import admm
+from jaxadmm.app import batch
 
-# perturbed formations around R19 C (radius 0.943 m, height 1.333 m, 10 m in x, masses 1, 0.5)
-RANGES = [
-    "batch.radius=[0.85, 1.05]",
-    "batch.height=[1.2, 1.5]",
-    "batch.azimuth_offset=[0.0, 2.0943951]",
-    "batch.goal_distance=[8.0, 12.0]",
-    "batch.goal_heading=[-0.3, 0.3]",
-    "batch.load_mass=[0.8, 1.2]",
-    "batch.agent_mass=[0.45, 0.55]",
-]
-QUICK = ["problem.knots=5", "solver.max_outer_iterations=20"]
-
-
-def loop_solves(configs, method="admm"):
-    """The single-problem ADMM solve, compiled once (as `jaxadmm.solve` compiles it), called on
-    each problem in turn. -> (per-problem dicts, compile time). Only the compiled calls are
-    timed (jaxadmm.solve would also re-trace and re-build each problem on the host)."""
-    config = configs[0]
-    settings = solver.admm_settings(config)
-    static = solver.admm_static(config, method)
-    team, data, guess = build.from_config(config)
-    t0 = time.perf_counter()
-    compiled = admm.solve.lower(team, data, guess.UL, guess.UA, settings, **static).compile()
-    t_compile = time.perf_counter() - t0
-    out = []
-    for c in configs:
-        team_i, data, guess = build.from_config(c)
-        assert team_i == team
-        t0 = time.perf_counter()
-        sol = jax.block_until_ready(compiled(data, guess.UL, guess.UA, settings))
-        dt = time.perf_counter() - t0
-        out.append(
-            dict(
-                time_s=dt,
-                converged=int(sol.status) == Status.CONVERGED,
-                status=int(sol.status),
-                XA=np.asarray(sol.XA),
-                cost=float(sol.cost),
-                outer=int(sol.outer_iterations),
-            )
-        )
-    return out, t_compile
+common.enable_x64()
+# the schedule of the batch experiments, its inner caps, formations around R19 C (radius
+# 0.943 m, height 1.333 m, 10 m in x, masses 1, 0.5)
+OVERLAYS = (common.BATCH_TUNED, common.BATCH_CAPS, common.BATCH_PERTURBED)
+QUICK = {"problem": {"knots": 5}, "solver": {"max_outer_iterations": 20}}
 
 
 def main(argv=None):
@@ -81,15 +40,14 @@ def main(argv=None):
     ap.add_argument("--json", help="write the rows to this file")
     args = ap.parse_args(argv)
     sizes = args.sizes or ([4] if args.quick else [1, 16, 64, 256])
-    overrides = batch.TUNED + batch.BATCH_CAPS + RANGES + (QUICK if args.quick else []) + args.set
-    config = jaxadmm.load_config(args.config, overrides)
+    config = common.load(args.config, OVERLAYS, args.set, quick=QUICK if args.quick else None)
     M = max(sizes)
     samples = batch.sample_formations(config, M, args.seed)
     configs = batch.problem_configs(config, samples)
 
     # the serial loop on the largest set (problem i is the same in every batch size)
     t0 = time.perf_counter()
-    loop, loop_compile = loop_solves(configs)
+    loop, loop_compile = common.loop_solves(configs)
     loop_wall = time.perf_counter() - t0
     loop_times = np.array([s["time_s"] for s in loop])
     loop_ok = np.array([s["converged"] for s in loop])
@@ -147,7 +105,7 @@ def main(argv=None):
             f"{r['loop_success']:>9.2f} {r['ratio']:>6.2f} {r['same_status']:>11.2f} "
             f"{r['max_state_diff']:>13.1e}"
         )
-    dump_rows(args.json, rows)
+    common.dump_rows(args.json, rows)
     return rows
 
 

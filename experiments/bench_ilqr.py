@@ -13,30 +13,33 @@ from __future__ import annotations
 import argparse
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
-from benchtools import dump_rows, median_time
 
-import jaxadmm  # noqa: F401  (float64 on)
 from jaxadmm.core import costs, ilqr
 from jaxadmm.models import Quadrotor, quadrotor_params
 from jaxadmm.models.body_problem import BodyProblem, body_data
 
+common.enable_x64()
+
 
 def flight(N, b, dtype, seed=0):
     rng = np.random.default_rng(seed)
-    prob = BodyProblem(Quadrotor(), "rk3")
+    body = Quadrotor()
+    prob = BodyProblem(body, "rk3")
 
     def one(i):
         mass = 0.5 * (1 + 0.1 * rng.uniform(-1, 1)) if i else 0.5
-        x0 = jnp.zeros(13, dtype).at[3].set(1.0).at[2].set(1.0)
+        x0 = jnp.zeros(body.nx, dtype).at[3].set(1.0).at[2].set(1.0)  # level, 1 m up
         xg = x0.at[0].set(10.0 + (rng.uniform(-2, 2) if i else 0.0))
         cost = costs.quadratic_cost(
-            1e-2, 1e-4, 1e3, jnp.tile(xg, (N, 1)), jnp.zeros((N - 1, 7), dtype), dtype=dtype
+            1e-2, 1e-4, 1e3, jnp.tile(xg, (N, 1)), jnp.zeros((N - 1, body.nu), dtype), dtype=dtype
         )
         data = body_data(prob, quadrotor_params(mass, dtype=dtype), cost, 5.0 / (N - 1), N)
-        U0 = jnp.tile(jnp.array([mass * 9.81 / 4] * 4 + [0.0] * 3, dtype), (N - 1, 1))
+        hover = [mass * 9.81 / body.n_act] * body.n_act + [0.0] * body.n_cable
+        U0 = jnp.tile(jnp.array(hover, dtype), (N - 1, 1))
         return data, x0, U0
 
     items = [one(i) for i in range(b)]
@@ -51,7 +54,7 @@ def run_case(N, b, dtype, iterations, repeats, baseline):
     t0 = time.perf_counter()
     compiled = batched.lower(data, x0, U0).compile()
     t_compile = time.perf_counter() - t0
-    t, sol = median_time(lambda: compiled(data, x0, U0), repeats)
+    t, sol = common.median_time(lambda: compiled(data, x0, U0), repeats)
     passes = int(np.sum(sol.iterations))
     row = dict(
         N=N,
@@ -65,7 +68,7 @@ def run_case(N, b, dtype, iterations, repeats, baseline):
     if baseline:
         single = jax.jit(lambda d, x, U: ilqr.solve(prob, d, x, U, settings, iterations))
         jax.block_until_ready(single(*items[0]))
-        tl, _ = median_time(lambda: [single(*it) for it in items], max(1, repeats // 2))
+        tl, _ = common.median_time(lambda: [single(*it) for it in items], max(1, repeats // 2))
         row["loop_per_problem_iteration_ms"] = tl / passes * 1e3
         row["speedup_vs_loop"] = tl / t
     return row
@@ -102,7 +105,7 @@ def main(argv=None):
             f"{r.get('speedup_vs_loop', float('nan')):>7.2f}",
             flush=True,
         )
-    dump_rows(args.json, rows)
+    common.dump_rows(args.json, rows)
     return rows
 
 

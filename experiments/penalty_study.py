@@ -1,7 +1,8 @@
 """Why the R19 tuned schedule holds small penalties: ADMM on R19 C (team presolve) at constant
-penalties, per row type, and the previous schedule's stall. Prints the cost and max|c| after
-`--short` and after all `--iterations` outer iterations of every case (none of them stops:
-tolerance 0), and for the previous schedule its stop.
+penalties, per row type, and an unheld geometric schedule (mu0 1e-4, x3 per outer iteration,
+mu_max 100) that stalls. Prints the cost and max|c| after `--short` and after all
+`--iterations` outer iterations of every constant case (none of them stops: tolerance 0), and
+where the geometric schedule stops.
 
     python experiments/penalty_study.py              # R19 C, 100 and 3000 outer iterations
     python experiments/penalty_study.py --quick      # R19 B, 5 and 20 (the tests)
@@ -10,18 +11,16 @@ tolerance 0), and for the previous schedule its stop.
 from __future__ import annotations
 
 import argparse
-import pathlib
 
+import common
 import jax
-from reproduce_r19 import COMMON, SCHEDULES
 
-import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.app import solve as solver
 from jaxadmm.core import ilqr
 from jaxadmm.team import admm
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+common.enable_x64()
 # (label, penalty of the Newton rows, penalty of the other rows), held for the whole run
 CONSTANT = [
     ("mu 1", 1.0, 1.0),
@@ -30,12 +29,12 @@ CONSTANT = [
     ("newton 1e-3, length 1e-2", 1e-3, 1e-2),
     ("newton 0.1, length 1e-2", 0.1, 1e-2),
 ]
-# the previous tuned schedule: mu0 1e-4, x3 per outer iteration, mu_max 100
-PREVIOUS = dict(penalty_initial=1e-4, penalty_scaling=3.0, penalty_max=100.0)
+# the unheld geometric schedule: mu0 1e-4, x3 per outer iteration, mu_max 100
+UNHELD = dict(penalty_initial=1e-4, penalty_scaling=3.0, penalty_max=100.0)
 
 
 def run(name: str, iterations: int, short: int):
-    config = jaxadmm.load_config(ROOT / "configs" / f"{name}.toml", COMMON + SCHEDULES["tuned"])
+    config = common.load(name, common.SCHEDULES["tuned"])
     team, data, guess = build.from_config(config)
     base = solver.admm_settings(config)
     static = solver.admm_static(config, "admm")
@@ -66,7 +65,7 @@ def run(name: str, iterations: int, short: int):
         ("previous schedule, tight inner solves", 1e-12, 1e-9),
     ]:
         st = base._replace(
-            **PREVIOUS,
+            **UNHELD,
             penalty_hold=0,
             newton_penalty_ratio=1.0,
             dual_tolerance=dual_tol,
@@ -88,27 +87,40 @@ def run(name: str, iterations: int, short: int):
 
 
 def tables(rows, stops, iterations: int, short: int) -> str:
-    out = [
-        f"| constant penalties | cost after {short} | max\\|c\\| | cost after {iterations} "
-        "| max\\|c\\| |",
-        "|---|---|---|---|---|",
-    ]
-    out += [
-        f"| {r['case']} | {r['cost_short']:.4f} | {r['violation_short']:.1e} | "
-        f"{r['cost']:.4f} | {r['violation']:.1e} |"
-        for r in rows
-    ]
-    out += [
-        "",
-        "| schedule | status | outer it. | cost | max\\|c\\| | last dual residual |",
-        "|---|---|---|---|---|---|",
-    ]
-    out += [
-        f"| {r['case']} | {r['status']} | {r['outer']} | {r['cost']:.4f} | "
-        f"{r['violation']:.1e} | {r['dual']:.1e} |"
-        for r in stops
-    ]
-    return "\n".join(out)
+    constant = common.markdown_table(
+        [
+            "constant penalties",
+            f"cost after {short}",
+            "max\\|c\\|",
+            f"cost after {iterations}",
+            "max\\|c\\|",
+        ],
+        [
+            [
+                r["case"],
+                f"{r['cost_short']:.4f}",
+                f"{r['violation_short']:.1e}",
+                f"{r['cost']:.4f}",
+                f"{r['violation']:.1e}",
+            ]
+            for r in rows
+        ],
+    )
+    schedules = common.markdown_table(
+        ["schedule", "status", "outer it.", "cost", "max\\|c\\|", "last dual residual"],
+        [
+            [
+                r["case"],
+                str(r["status"]),
+                str(r["outer"]),
+                f"{r['cost']:.4f}",
+                f"{r['violation']:.1e}",
+                f"{r['dual']:.1e}",
+            ]
+            for r in stops
+        ],
+    )
+    return constant + "\n\n" + schedules
 
 
 def main(argv=None):

@@ -1,5 +1,5 @@
 """ADMM's starting point: no presolve, the load presolve and the team presolve on R19 B and C
-(tuned schedule of reproduce_r19.py): cost against the joint solve, outer iterations, solve
+(the tuned schedule, configs/overlays/r19_tuned.toml): cost against the joint solve, outer iterations, solve
 time (median of repeats, after compilation), and robustness to perturbed initial controls
 (K starts with Gaussian noise of σ on every initial control, the first unperturbed, one
 vmapped solve per presolve mode).
@@ -12,24 +12,23 @@ vmapped solve per presolve mode).
 from __future__ import annotations
 
 import argparse
-import pathlib
-import time
 
+import common
 import jax
 import numpy as np
-from reproduce_r19 import COMMON, SCHEDULES
 
 import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.app import solve as solver
 from jaxadmm.team import admm
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-BASE = [s for s in SCHEDULES["tuned"] if "presolve" not in s]
+common.enable_x64()
+# the presolve of each mode, over the tuned schedule's (presolve_cost "load" when off: the
+# schema's default)
 MODES = {
-    "none": ["solver.presolve=false"],
-    "load": ["solver.presolve=true", "solver.presolve_cost=load"],
-    "team": ["solver.presolve=true", "solver.presolve_cost=team"],
+    "none": {("solver", "presolve"): False, ("solver", "presolve_cost"): "load"},
+    "load": {("solver", "presolve"): True, ("solver", "presolve_cost"): "load"},
+    "team": {("solver", "presolve"): True, ("solver", "presolve_cost"): "team"},
 }
 
 
@@ -45,27 +44,14 @@ def compiled_solver(config, batched: bool):
     return fn, guess
 
 
-def timed(fn, args, repeats: int):
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return out, compile_s, float(np.median(times))
-
-
 def run(names, sigmas, starts: int, repeats: int, robust_modes=tuple(MODES)):
     rows, robust = [], []
     for name in names:
-        path = ROOT / "configs" / f"{name}.toml"
-        joint = jaxadmm.solve(jaxadmm.load_config(path), "joint")
-        for mode, extra in MODES.items():
-            config = jaxadmm.load_config(path, COMMON + BASE + extra)
+        joint = jaxadmm.solve(common.load(name), "joint")
+        for mode, presolve in MODES.items():
+            config = common.load(name, common.SCHEDULES["tuned"], presolve)
             fn, guess = compiled_solver(config, batched=False)
-            sol, compile_s, solve_s = timed(fn, (guess.UL, guess.UA), repeats)
+            sol, compile_s, solve_s = common.first_and_median(fn, (guess.UL, guess.UA), repeats)
             rows.append(
                 dict(
                     problem=name,
@@ -108,24 +94,45 @@ def run(names, sigmas, starts: int, repeats: int, robust_modes=tuple(MODES)):
 
 
 def tables(rows, robust) -> str:
-    out = [
-        "| problem | presolve | status | outer it. | cost | vs joint | solve [ms] "
-        "| compile + first call [s] |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        out.append(
-            f"| {r['problem']} | {r['presolve']} | {r['status']} | {r['outer']} | "
-            f"{r['cost']:.6f} | {100 * r['gap']:+.3f} % | {r['solve_ms']:.1f} | "
-            f"{r['compile_s']:.1f} |"
-        )
-    out += ["", "| problem | presolve | σ [N] | converged | cost range |", "|---|---|---|---|---|"]
-    for r in robust:
-        out.append(
-            f"| {r['problem']} | {r['presolve']} | {r['sigma']} | "
-            f"{r['converged']}/{r['starts']} | {r['cost_min']:.5f}-{r['cost_max']:.5f} |"
-        )
-    return "\n".join(out)
+    starts = common.markdown_table(
+        [
+            "problem",
+            "presolve",
+            "status",
+            "outer it.",
+            "cost",
+            "vs joint",
+            "solve [ms]",
+            "compile + first call [s]",
+        ],
+        [
+            [
+                r["problem"],
+                r["presolve"],
+                str(r["status"]),
+                str(r["outer"]),
+                f"{r['cost']:.6f}",
+                f"{100 * r['gap']:+.3f} %",
+                f"{r['solve_ms']:.1f}",
+                f"{r['compile_s']:.1f}",
+            ]
+            for r in rows
+        ],
+    )
+    perturbed = common.markdown_table(
+        ["problem", "presolve", "σ [N]", "converged", "cost range"],
+        [
+            [
+                r["problem"],
+                r["presolve"],
+                str(r["sigma"]),
+                f"{r['converged']}/{r['starts']}",
+                f"{r['cost_min']:.5f}-{r['cost_max']:.5f}",
+            ]
+            for r in robust
+        ],
+    )
+    return starts + "\n\n" + perturbed
 
 
 def main(argv=None):

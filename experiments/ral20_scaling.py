@@ -16,24 +16,26 @@ import argparse
 import pathlib
 import statistics
 
+import common
+
 import jaxadmm
 from jaxadmm.app import (
     verify,  # noqa: F401  (plots: the matplotlib backend)
 )
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-CONFIG = ROOT / "configs" / "ral20_p2p.toml"
+CONFIG = common.CONFIGS / "ral20_p2p.toml"
 PAPER = {  # RAL20, point-to-point: joint ("batch") and distributed parallel times [s]
     3: (1.52, 0.50),
     15: (41.2, 0.58),
 }
-QUICK = ["problem.knots=26", "solver.constraint_tolerance=1e-3"]
+QUICK = {"problem": {"knots": 26}, "solver": {"constraint_tolerance": 1e-3}}
 
 
-def run(teams, methods, repeats, overrides=()):
+def run(teams, methods, repeats, quick=None):
+    """quick: quick-mode settings (a partial config) or None."""
     rows = []
     for L in teams:
-        config = jaxadmm.load_config(CONFIG, [f"problem.num_agents={L}", *overrides])
+        config = common.load(CONFIG, overrides={("problem", "num_agents"): L}, quick=quick)
         for method in methods:
             sol = jaxadmm.solve(config, method)
             # each solve times its own run after compilation (block_until_ready)
@@ -65,21 +67,37 @@ def run(teams, methods, repeats, overrides=()):
 
 
 def table(rows) -> str:
-    lines = [
-        "| L | method | status | outer it. | cost | max viol. | worst limit | solve [s] | "
-        "compile [s] | paper [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+    header = [
+        "L",
+        "method",
+        "status",
+        "outer it.",
+        "cost",
+        "max viol.",
+        "worst limit",
+        "solve [s]",
+        "compile [s]",
+        "paper [s]",
     ]
+    cells = []
     for r in rows:
         paper = PAPER.get(r["L"])
         ref = "" if paper is None else f"{paper[0] if r['method'] == 'joint' else paper[1]:g}"
-        lines.append(
-            f"| {r['L']} | {r['method']} | {r['status']} | {r['outer']} | "
-            f"{r['cost']:.4f} | {r['violation']:.1e} | {r['worst_constraint']:.1e} | "
-            f"{r['solve_s']:.3f} | "
-            f"{r['compile_s']:.1f} | {ref} |"
+        cells.append(
+            [
+                str(r["L"]),
+                r["method"],
+                r["status"],
+                str(r["outer"]),
+                f"{r['cost']:.4f}",
+                f"{r['violation']:.1e}",
+                f"{r['worst_constraint']:.1e}",
+                f"{r['solve_s']:.3f}",
+                f"{r['compile_s']:.1f}",
+                ref,
+            ]
         )
-    return "\n".join(lines)
+    return common.markdown_table(header, cells)
 
 
 def figure(rows, path: pathlib.Path):

@@ -12,10 +12,11 @@ import argparse
 import pathlib
 import statistics
 
-import jaxadmm
-from jaxadmm.app import plots, verify
+import common
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+import jaxadmm
+from jaxadmm.app import plots, results, verify
+
 SCENARIOS = {
     "doorway": (
         "ral20_doorway",
@@ -24,14 +25,15 @@ SCENARIOS = {
     "slot": ("ral20_slot", {"joint": "4.0 s", "admm-parallel": "2.0 s"}),
 }
 METHODS = ("admm", "admm-parallel", "joint")
-QUICK = ["problem.knots=26", "waypoint.knot=13"]
+QUICK = {"problem": {"knots": 26}, "waypoint": {"knot": 13}}
 
 
-def run(scenarios, methods, repeats, out: pathlib.Path, overrides=()):
+def run(scenarios, methods, repeats, out: pathlib.Path, quick=None):
+    """quick: quick-mode settings (a partial config) or None."""
     rows = []
     for key in scenarios:
         name, paper = SCENARIOS[key]
-        config = jaxadmm.load_config(ROOT / "configs" / f"{name}.toml", list(overrides))
+        config = common.load(name, quick=quick)
         sols = []
         for method in methods:
             sol = jaxadmm.solve(config, method)
@@ -59,23 +61,40 @@ def run(scenarios, methods, repeats, out: pathlib.Path, overrides=()):
             sols,
             out / key / "violation_all.png",
             title=f"RAL20 {key}: max violation per outer iteration",
+            write=results.write_bytes,
         )
     return rows
 
 
 def table(rows) -> str:
-    lines = [
-        "| scenario | method | status | outer it. | cost | max viol. | worst limit | "
-        "solve [s] | compile [s] | paper (16-core desktop) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+    header = [
+        "scenario",
+        "method",
+        "status",
+        "outer it.",
+        "cost",
+        "max viol.",
+        "worst limit",
+        "solve [s]",
+        "compile [s]",
+        "paper (16-core desktop)",
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['scenario']} | {r['method']} | {r['status']} | {r['outer']} | "
-            f"{r['cost']:.4f} | {r['violation']:.1e} | {r['worst_limit']:.1e} | "
-            f"{r['solve_s']:.3f} | {r['compile_s']:.1f} | {r['paper']} |"
-        )
-    return "\n".join(lines)
+    cells = [
+        [
+            r["scenario"],
+            r["method"],
+            r["status"],
+            str(r["outer"]),
+            f"{r['cost']:.4f}",
+            f"{r['violation']:.1e}",
+            f"{r['worst_limit']:.1e}",
+            f"{r['solve_s']:.3f}",
+            f"{r['compile_s']:.1f}",
+            r["paper"],
+        ]
+        for r in rows
+    ]
+    return common.markdown_table(header, cells)
 
 
 def main(argv=None):

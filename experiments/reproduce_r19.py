@@ -11,12 +11,12 @@ from __future__ import annotations
 import argparse
 import pathlib
 
+import common
 import numpy as np
 
 import jaxadmm
-from jaxadmm.app import plots
+from jaxadmm.app import plots, results
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXPERIMENTS = {
     "A": (
         "r19_2di_2d",
@@ -34,24 +34,6 @@ EXPERIMENTS = {
     ),
 }
 METHODS = ("admm", "admm-parallel", "joint")
-# "report": the configs as published (μ0, φ, tolerances of R19 section 3). "tuned": the same
-# problems with small penalties held for 50 outer iterations (the Newton rows smaller still),
-# then a gentle growth, tighter inner solves and the team presolve (ADMM starts from the best
-# rigid-formation motion of the team; see README, ADMM notes).
-SCHEDULES = {
-    "report": [],
-    "tuned": [
-        "solver.penalty_initial=1e-2",
-        "solver.newton_penalty_ratio=0.03",
-        "solver.penalty_hold_iterations=50",
-        "solver.penalty_scaling=1.3",
-        "solver.penalty_max=100",
-        "solver.inner_cost_tolerance=1e-6",
-        "solver.presolve=true",
-        "solver.presolve_cost=team",
-    ],
-}
-COMMON = ["solver.max_outer_iterations=300", "solver.constraint_tolerance=1e-4"]
 
 
 def run(experiments, methods, out: pathlib.Path, schedules=("report", "tuned")):
@@ -60,9 +42,7 @@ def run(experiments, methods, out: pathlib.Path, schedules=("report", "tuned")):
         name, published = EXPERIMENTS[key]
         sols = []
         for schedule in schedules:
-            config = jaxadmm.load_config(
-                ROOT / "configs" / f"{name}.toml", COMMON + SCHEDULES[schedule]
-            )
+            config = common.load(name, common.SCHEDULES[schedule])
             for method in methods:
                 if method == "joint" and schedule != schedules[0]:
                     continue  # the joint solve has its own settings
@@ -89,6 +69,7 @@ def run(experiments, methods, out: pathlib.Path, schedules=("report", "tuned")):
             sols,
             out / name / "violation_all.png",
             title=f"R19 experiment {key}: max |c| per outer iteration",
+            write=results.write_bytes,
         )
     return rows
 
@@ -100,21 +81,36 @@ def goal_error(sol) -> float:
 
 
 def table(rows) -> str:
-    head = (
-        "| exp | method | status | outer it. | max\\|c\\| | cable err. [m] | load to goal [m] "
-        "| cost | solve [ms] | compile [s] | report |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|"
-    )
-    lines = [head]
-    for r in rows:
-        lines.append(
-            f"| {r['experiment']} | {r['method']} | {r['status']} | {r['outer']} | "
-            f"{r['violation']:.1e} | {r['length_error']:.1e} | "
-            f"{r['goal_error']:.1e} | {r['cost']:.6f} | "
-            f"{r['solve_s'] * 1e3:.1f} | {r['compile_s']:.1f} | "
-            f"{r['published'] if r['method'] == 'admm (report)' else ''} |"
-        )
-    return "\n".join(lines)
+    header = [
+        "exp",
+        "method",
+        "status",
+        "outer it.",
+        "max\\|c\\|",
+        "cable err. [m]",
+        "load to goal [m]",
+        "cost",
+        "solve [ms]",
+        "compile [s]",
+        "report",
+    ]
+    cells = [
+        [
+            str(r["experiment"]),
+            str(r["method"]),
+            str(r["status"]),
+            str(r["outer"]),
+            f"{r['violation']:.1e}",
+            f"{r['length_error']:.1e}",
+            f"{r['goal_error']:.1e}",
+            f"{r['cost']:.6f}",
+            f"{r['solve_s'] * 1e3:.1f}",
+            f"{r['compile_s']:.1f}",
+            r["published"] if r["method"] == "admm (report)" else "",
+        ]
+        for r in rows
+    ]
+    return common.markdown_table(header, cells)
 
 
 def main(argv=None):

@@ -1,15 +1,115 @@
-"""Test set-up: float64, CPU, quiet compilation cache; shared solved problems."""
+"""Test set-up: float64, CPU, quiet compilation cache; shared solved problems.
 
+Required tests (CI honesty)
+---------------------------
+Some tests need things pip alone does not give: the real-browser viewer tests (marker
+``browser``: Debian's /usr/bin/chromium + playwright) and the CasADi + Ipopt comparisons
+(marker ``ipopt``: the ``casadi`` wheel).  Locally they skip when those are missing.  Under
+``JAXADMM_REQUIRE_ALL=1`` (set by ``.ci/run``) such a skip is turned into a failure: a test
+skipped while it carries one of the markers in ``REQUIRED_MARKERS``, or whose skip reason
+names one of the missing pieces (casadi, ipopt, chromium, playwright), is reported as failed.
+A test is marked ``ipopt`` automatically when its source calls ``importorskip("casadi")``.
+``JAXADMM_REQUIRE_MARKERS=browser,ipopt`` (also set by ``.ci/run`` for the full run) further
+fails the session unless at least one test of each named marker was collected and passed,
+so a deselected, renamed or unmarked test cannot make the check vacuous.
+"""
+
+import inspect
 import os
 import pathlib
+import re
 import sys
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 sys.path.insert(0, str(ROOT / "tests"))
+
+REQUIRED_MARKERS = ("browser", "ipopt")
+_REQUIRED_REASON = re.compile(r"casadi|ipopt|chromium|chromedriver|playwright", re.IGNORECASE)
+_CASADI_SKIP = re.compile(r"""importorskip\(\s*["']casadi["']""")
+
+
+def _flag(name: str) -> bool:
+    return os.environ.get(name, "").strip() not in ("", "0", "false", "no")
+
+
+def _required_kinds() -> list[str]:
+    raw = os.environ.get("JAXADMM_REQUIRE_MARKERS", "")
+    return [k.strip() for k in raw.split(",") if k.strip()]
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        fn = getattr(item, "function", None)
+        if fn is None or item.get_closest_marker("ipopt") is not None:
+            continue
+        try:
+            src = inspect.getsource(fn)
+        except (OSError, TypeError):
+            continue
+        if _CASADI_SKIP.search(src):
+            item.add_marker(pytest.mark.ipopt)
+
+
+def _skip_reason(report) -> str:
+    lr = report.longrepr
+    if isinstance(lr, tuple) and len(lr) == 3:
+        return str(lr[2])
+    return str(lr)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    report = yield
+    if report.skipped and not hasattr(report, "wasxfail") and _flag("JAXADMM_REQUIRE_ALL"):
+        reason = _skip_reason(report)
+        kinds = [m for m in REQUIRED_MARKERS if item.get_closest_marker(m) is not None]
+        if kinds or _REQUIRED_REASON.search(reason):
+            report.outcome = "failed"
+            report.longrepr = (
+                f"JAXADMM_REQUIRE_ALL=1: a required test ({', '.join(kinds) or 'by its reason'}) "
+                f"was skipped: {reason}\n"
+                "Install what it needs (bash .ci/install_browser.sh for Chromium; "
+                "pip install '.[test]' for casadi and playwright), or opt out with "
+                "JAXADMM_CI_ALLOW_SKIPS=1 (.ci/run) / unset JAXADMM_REQUIRE_ALL."
+            )
+    if report.passed and report.when == "call":
+        for m in REQUIRED_MARKERS:
+            if item.get_closest_marker(m) is not None:
+                _PASSED[m] = _PASSED.get(m, 0) + 1
+    return report
+
+
+_PASSED: dict[str, int] = {}
+_MISSING: list[str] = []
+
+
+def pytest_sessionfinish(session, exitstatus):
+    kinds = _required_kinds()
+    if not kinds:
+        return
+    _MISSING[:] = [k for k in kinds if _PASSED.get(k, 0) == 0]
+    if _MISSING and session.exitstatus == 0:
+        session.exitstatus = 1
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    kinds = _required_kinds()
+    if not kinds:
+        return
+    counts = ", ".join(f"{k}: {_PASSED.get(k, 0)} passed" for k in kinds)
+    if _MISSING:
+        terminalreporter.write_line(
+            f"JAXADMM_REQUIRE_MARKERS: no passing test for {', '.join(_MISSING)} ({counts})",
+            red=True,
+            bold=True,
+        )
+    else:
+        terminalreporter.write_line(f"JAXADMM_REQUIRE_MARKERS: {counts}")

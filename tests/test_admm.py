@@ -15,25 +15,14 @@ from jaxadmm.app import solve as solver
 from jaxadmm.team import admm, duals, presolve, subproblems
 from jaxadmm.team import model as tm
 
-# the schedule of experiments/reproduce_r19.py ("tuned"): small penalties held for 50 outer
+# the R19 tuned schedule of experiments/reproduce_r19.py: small penalties held for 50 outer
 # iterations, the Newton rows smaller still, then a gentle growth; with its team presolve
-TUNED = [
-    "solver.penalty_initial=1e-2",
-    "solver.newton_penalty_ratio=0.03",
-    "solver.penalty_hold_iterations=50",
-    "solver.penalty_scaling=1.3",
-    "solver.penalty_max=100",
-    "solver.inner_cost_tolerance=1e-6",
-    "solver.max_outer_iterations=300",
-    "solver.constraint_tolerance=1e-4",
-    "solver.presolve=true",
-    "solver.presolve_cost=team",
-]
+TUNED = [CONFIGS / "overlays" / "r19_budget.toml", CONFIGS / "overlays" / "r19_tuned.toml"]
 
 
 @pytest.fixture(scope="module")
 def di3_admm(tmp_path_factory):
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", TUNED)
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", overlays=TUNED)
     sol = jaxadmm.solve(config, "admm")
     out = jaxadmm.save(sol, tmp_path_factory.mktemp("di3") / "run")
     return config, sol, out
@@ -86,7 +75,7 @@ def test_admm_cost_within_one_percent_of_joint(di3_admm, di3_joint):
 def test_admm_on_c_is_within_one_percent_of_the_joint_solve():
     # R19 C, 3 quadrotors: with the old schedule (μ growing to 100 within 10 iterations) ADMM
     # stopped at 3.4627, +5 % over the joint solve's 3.297704 (see README, ADMM notes)
-    config = jaxadmm.load_config(CONFIGS / "r19_3quad.toml", TUNED)
+    config = jaxadmm.load_config(CONFIGS / "r19_3quad.toml", overlays=TUNED)
     sol = jaxadmm.solve(config, "admm")
     joint = jaxadmm.solve(
         jaxadmm.load_config(CONFIGS / "r19_3quad.toml", ["solver.max_outer_iterations=30"]), "joint"
@@ -109,17 +98,17 @@ def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
         constraint_tolerance=0.0,
     )
     s = admm.init(team, data, guess.UL, guess.UA, settings, 6)
-    np.testing.assert_array_equal(s.mu.stage[..., :-1], 2.5e-3)  # force rows
-    np.testing.assert_array_equal(s.mu.stage[..., -1], 1e-2)  # cable length rows
-    np.testing.assert_array_equal(s.mu.terminal, 1e-2)
+    np.testing.assert_array_equal(s.state.mu.eq.stage[..., :-1], 2.5e-3)  # force rows
+    np.testing.assert_array_equal(s.state.mu.eq.stage[..., -1], 1e-2)  # cable length rows
+    np.testing.assert_array_equal(s.state.mu.eq.terminal, 1e-2)
     sol = admm.solve(team, data, guess.UL, guess.UA, settings, max_outer_iterations=6)
     # the penalty each outer iteration used (the largest row): 3 held, then doubled each time
     np.testing.assert_allclose(sol.history.penalty, [1e-2, 1e-2, 1e-2, 2e-2, 4e-2, 8e-2])
-    np.testing.assert_allclose(sol.mu.stage[..., :-1], 2.5e-3 * 16)
+    np.testing.assert_allclose(sol.mu.eq.stage[..., :-1], 2.5e-3 * 16)
 
 
 def test_parallel_admm_on_b_is_within_one_percent(di3_joint):
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", TUNED)
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", overlays=TUNED)
     sol = jaxadmm.solve(config, "admm-parallel")
     assert sol.converged
     assert sol.cost <= 1.01 * di3_joint.cost
@@ -206,7 +195,7 @@ def test_agent_subproblem_is_traced_once_whatever_b(monkeypatch):
 
 def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
     config = jaxadmm.load_config(
-        CONFIGS / "r19_3di_3d.toml", TUNED + ["problem.cable_model=tension"]
+        CONFIGS / "r19_3di_3d.toml", ["problem.cable_model=tension"], overlays=TUNED
     )
     sol = jaxadmm.solve(config, "admm-parallel")
     assert sol.converged and sol.max_violation <= 1e-4
@@ -228,7 +217,7 @@ def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
 def test_tension_model_sequential_admm_with_team_presolve_is_near_the_joint_optimum():
     # without a presolve this diverges (see README); measured +0.57 %
     config = jaxadmm.load_config(
-        CONFIGS / "r19_3di_3d.toml", TUNED + ["problem.cable_model=tension"]
+        CONFIGS / "r19_3di_3d.toml", ["problem.cable_model=tension"], overlays=TUNED
     )
     sol = jaxadmm.solve(config, "admm")
     # the joint solve with its own settings (TUNED's penalty cap of 100 would stop it short)

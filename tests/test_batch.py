@@ -1,4 +1,4 @@
-"""Batches (issue 5): the formation sampler, one compiled vmapped ADMM solve over a problem axis
+"""Batches: the formation sampler, one compiled vmapped ADMM solve over a problem axis
 equal to single solves, chunking and padding, the `jaxadmm batch` command, sharding.
 
 Compiled shapes are kept to a minimum (3-D double integrators, 5 knots): one single-problem
@@ -20,6 +20,7 @@ from conftest import CONFIGS, ROOT
 
 import jaxadmm
 from jaxadmm.app import batch, cli
+from jaxadmm.app import results as io
 from jaxadmm.app.config import ConfigError
 
 DI3 = CONFIGS / "r19_3di_3d.toml"
@@ -32,7 +33,9 @@ RANGES = [
     "batch.load_mass=[0.5, 1.5]",
     "batch.agent_mass=[0.8, 1.2]",
 ]
-SMALL = batch.TUNED + [
+TUNED = CONFIGS / "overlays" / "batch_tuned.toml"
+CAPS = CONFIGS / "overlays" / "batch_caps.toml"
+SMALL = [
     "problem.knots=5",
     "solver.max_outer_iterations=20",
     "solver.inner_max_iterations=10",
@@ -44,7 +47,7 @@ FIELDS = ("load_states", "load_controls", "agent_states", "agent_controls")
 
 
 def config(extra=()):
-    return jaxadmm.load_config(DI3, OVERRIDES + list(extra))
+    return jaxadmm.load_config(DI3, OVERRIDES + list(extra), overlays=[TUNED])
 
 
 # --- sampler and [batch] validation (nothing compiled) ---------------------------------------
@@ -83,7 +86,7 @@ def test_sampler_ranges_and_reproducibility():
         batch.sample_formations(config(["batch.seed=3"]), 5)["radius"], s["radius"][:5]
     )
     # a parameter without a range keeps the config's value; a cable-length range sets heights
-    fixed = jaxadmm.load_config(DI3, SMALL + ["batch.cable_length=[2.0, 2.5]"])
+    fixed = jaxadmm.load_config(DI3, SMALL + ["batch.cable_length=[2.0, 2.5]"], overlays=[TUNED])
     f = batch.sample_formations(fixed, 50, seed=0)
     np.testing.assert_array_equal(f["radius"], fixed.formation["radius"])
     np.testing.assert_array_equal(f["load_mass"], fixed.load["mass"])
@@ -126,8 +129,29 @@ def test_bad_batch_sections(extra, field):
         config(extra)
     with pytest.raises(ConfigError, match="cable_length"):
         jaxadmm.load_config(
-            DI3, SMALL + ["batch.radius=[0.5, 2.0]", "batch.cable_length=[1.5, 3.0]"]
+            DI3,
+            SMALL + ["batch.radius=[0.5, 2.0]", "batch.cable_length=[1.5, 3.0]"],
+            overlays=[TUNED],
         )
+
+
+def test_package_face():
+    """What the CLI, the experiments and the tests use stays importable from the package."""
+    from jaxadmm.app.config import BATCH_SCHEDULERS
+
+    for name in (
+        "BatchResult",
+        "solve_batch",
+        "save_batch",
+        "check_writable",
+        "sample_formations",
+        "problem_configs",
+        "resolve_devices",
+        "chunk_shape",
+    ):
+        assert hasattr(batch, name), name
+    assert set(batch.SCHEDULERS) == set(BATCH_SCHEDULERS)
+    assert batch.BATCH_FILES == (io.BATCH_NPZ, io.BATCH_SUMMARY_JSON)
 
 
 def test_loop_scheduler_runs_on_one_device():
@@ -178,8 +202,8 @@ def test_batched_equals_single_solves(results):
             np.testing.assert_allclose(got.history[k], h, rtol=0, atol=1e-8)
         assert got.cost == pytest.approx(one.cost, abs=1e-8)
         assert got.max_violation == pytest.approx(one.max_violation, abs=1e-8)
-        assert got.summary()["model"] == one.summary()["model"]
-        assert got.summary()["load_goal"] == pytest.approx(one.summary()["load_goal"])
+        assert io.summary(got)["model"] == io.summary(one)["model"]
+        assert io.summary(got)["load_goal"] == pytest.approx(io.summary(one)["load_goal"])
         # padded histories: NaN past each problem's last outer iteration
         assert np.all(np.isnan(arrays["violation_history"][i, got.outer_iterations :]))
         assert np.all(np.isfinite(arrays["violation_history"][i, : got.outer_iterations]))
@@ -217,18 +241,17 @@ def test_lanes_refill_and_chunks_agree(results):
 
 
 def test_quadrotor_batch_equals_single_solves():
-    """The batch issue's own case: 3 quadrotors (N = 15, `TUNED` + `BATCH_CAPS`), 3 sampled
+    """3 quadrotors (N = 15, the batch_tuned and batch_caps overlays), 3 sampled
     formations on 3 lanes, each equal to its single solve to 1e-8."""
     c = jaxadmm.load_config(
         None,
-        batch.TUNED
-        + batch.BATCH_CAPS
-        + [
+        [
             "batch.radius=[0.8, 1.1]",
             "batch.height=[1.1, 1.5]",
             "batch.goal_distance=[5, 10]",
             "batch.goal_heading=[-3, 3]",
         ],
+        overlays=[TUNED, CAPS],
     )
     r = batch.solve_batch(c, 3, seed=2, progress=False)
     assert r.num_converged == 3
@@ -246,7 +269,7 @@ SHARDED = """
 import sys, numpy as np, jax, jaxadmm
 from jaxadmm.app import batch
 assert len(jax.devices()) == 4, jax.devices()
-c = jaxadmm.load_config(sys.argv[1], sys.argv[3:])
+c = jaxadmm.load_config(sys.argv[1], sys.argv[4:], overlays=[sys.argv[3]])
 for scheduler in ("chunks", "refill"):
     r = batch.solve_batch(c, {num}, seed={seed}, chunk_size=4, progress=False,
                           scheduler=scheduler)
@@ -264,7 +287,8 @@ def test_sharded_equals_unsharded(results, tmp_path):
         JAXADMM_NO_CACHE="1",
     )
     proc = subprocess.run(
-        [sys.executable, "-c", SHARDED.format(num=NUM, seed=SEED), str(DI3), str(out)] + OVERRIDES,
+        [sys.executable, "-c", SHARDED.format(num=NUM, seed=SEED), str(DI3), str(out), str(TUNED)]
+        + OVERRIDES,
         env=env,
         capture_output=True,
         text=True,
@@ -299,6 +323,8 @@ def cli_args(out, *extra):
         "--out",
         str(out),
         "--quiet",
+        "--overlay",
+        str(TUNED),
         *sets,
         *extra,
     ]

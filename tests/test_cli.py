@@ -16,9 +16,9 @@ import sys
 import pytest
 from test_config import BAD_INPUTS, DI3, CompileWatch, write_case
 
-import jaxadmm
 from jaxadmm.app import cli
 from jaxadmm.app import results as io
+from jaxadmm.app import solve as solve_module
 from jaxadmm.app.config import ConfigError, load_config
 
 SMALL = ["--set", "problem.knots=5", "--set", "solver.max_outer_iterations=1"]
@@ -62,7 +62,7 @@ def no_solve(monkeypatch):
     def forbidden(*a, **k):
         raise AssertionError("bad input reached the solver")
 
-    monkeypatch.setattr(jaxadmm, "solve", forbidden)
+    monkeypatch.setattr(solve_module, "solve", forbidden)
 
 
 @pytest.mark.parametrize("case", BAD_INPUTS, ids=[c[0] for c in BAD_INPUTS])
@@ -239,7 +239,6 @@ def test_nan_guess_through_cli_is_saved_as_non_finite(workdir, capsys, monkeypat
     import jax.numpy as jnp
 
     from jaxadmm.app import build
-    from jaxadmm.team import model as tm
 
     real = build.from_config
 
@@ -247,7 +246,7 @@ def test_nan_guess_through_cli_is_saved_as_non_finite(workdir, capsys, monkeypat
         team, data, guess = real(config)
         return team, data, build.Guess(guess.UL.at[0, 0].set(jnp.nan), guess.UA)
 
-    monkeypatch.setattr(tm, "from_config", nan_guess)
+    monkeypatch.setattr(build, "from_config", nan_guess)
     rc, out, err = run_cli(capsys, ["solve", str(DI3), "--out", "run", *SMALL, *LOOSE])
     assert rc == 1, err
     assert "status non-finite" in out

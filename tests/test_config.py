@@ -1,5 +1,5 @@
-"""Config validation (issue 7): every bad input is one ConfigError line naming the file, the
-field and the reason, raised before anything is compiled.
+"""Config validation: every bad input is one ConfigError line naming the file, the field and
+the reason, raised before anything is compiled; overlays (partial configs) layered in order.
 
 `BAD_INPUTS` is shared with tests/test_cli.py, which feeds the same table through the CLI.
 """
@@ -905,3 +905,221 @@ def test_builtin_default_is_the_shipped_3quad_config():
     from jaxadmm.app.config import builtin_path
 
     assert builtin_path().read_text() == (ROOT / "configs" / "r19_3quad.toml").read_text()
+
+
+# --- overlays ----------------------------------------------------------------------------------
+
+OVERLAYS = ROOT / "configs" / "overlays"
+R19_CONFIGS = (DI2, DI3, QUAD)
+# each shipped overlay: the configs it is meant for (None: the built-in default) and the --set
+# list it replaces (as the experiments and jaxadmm.app.batch wrote it)
+SHIPPED_OVERLAYS = {
+    "r19_tuned.toml": (
+        R19_CONFIGS,
+        [
+            "solver.penalty_initial=1e-2",
+            "solver.newton_penalty_ratio=0.03",
+            "solver.penalty_hold_iterations=50",
+            "solver.penalty_scaling=1.3",
+            "solver.penalty_max=100",
+            "solver.inner_cost_tolerance=1e-6",
+            "solver.presolve=true",
+            "solver.presolve_cost=team",
+        ],
+    ),
+    "r19_budget.toml": (
+        R19_CONFIGS,
+        ["solver.max_outer_iterations=300", "solver.constraint_tolerance=1e-4"],
+    ),
+    "batch_tuned.toml": (
+        (None,) + R19_CONFIGS,
+        [
+            "solver.penalty_initial=1e-4",
+            "solver.penalty_scaling=3",
+            "solver.penalty_max=1e4",
+            "solver.inner_cost_tolerance=1e-6",
+            "solver.constraint_tolerance=1e-4",
+            "solver.max_outer_iterations=100",
+        ],
+    ),
+    "batch_caps.toml": (
+        (None,) + R19_CONFIGS,
+        ["solver.inner_max_iterations=20", "solver.inner_first_max_iterations=50"],
+    ),
+    "bench_formations.toml": (
+        (None, QUAD, DI3),
+        [
+            "batch.radius=[0.7, 1.2]",
+            "batch.height=[1.0, 1.6]",
+            "batch.goal_distance=[5, 15]",
+            "batch.goal_heading=[0, 6.283185]",
+        ],
+    ),
+    "batch_perturbed.toml": (
+        (None, QUAD, DI3),
+        [
+            "batch.radius=[0.85, 1.05]",
+            "batch.height=[1.2, 1.5]",
+            "batch.azimuth_offset=[0.0, 2.0943951]",
+            "batch.goal_distance=[8.0, 12.0]",
+            "batch.goal_heading=[-0.3, 0.3]",
+            "batch.load_mass=[0.8, 1.2]",
+            "batch.agent_mass=[0.45, 0.55]",
+        ],
+    ),
+}
+
+
+def _overlay(tmp_path, name, text) -> pathlib.Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_overlay_applies_and_is_recorded(tmp_path):
+    ov = _overlay(tmp_path, "ov.toml", "[solver]\npenalty_initial = 0.5\n[problem]\nknots = 7\n")
+    base = load_config(DI3)
+    c = load_config(DI3, overlays=[ov])
+    assert c.solver["penalty_initial"] == 0.5 and c.problem["knots"] == 7
+    assert base.solver["penalty_initial"] != 0.5 and base.problem["knots"] != 7
+    assert c.overlays == (str(ov),) and base.overlays == ()
+    assert c.source == str(DI3) and c.name == DI3.stem
+    # every other field as the config file says
+    rest = {s: v for s, v in c.to_dict().items() if s not in ("solver", "problem")}
+    assert rest == {s: v for s, v in base.to_dict().items() if s not in ("solver", "problem")}
+    # one path on its own, a dict of sections
+    assert load_config(DI3, overlays=ov).to_dict() == c.to_dict()
+    d = load_config(DI3, overlays=[{"solver": {"penalty_initial": 0.5}, "problem": {"knots": 7}}])
+    assert d.to_dict() == c.to_dict() and d.overlays == ("<overlay 1>",)
+    # kept through replace and passed on by from_dict
+    assert c.replace(solver={"seed": 3}).overlays == c.overlays
+    assert from_dict(c.to_dict(), c.source, c.name, c.overlays) == c
+
+
+def test_overlay_order_later_wins_and_set_wins_over_overlays(tmp_path):
+    a = _overlay(tmp_path, "a.toml", "[solver]\npenalty_initial = 0.5\nseed = 1\n")
+    b = _overlay(tmp_path, "b.toml", "[solver]\npenalty_initial = 0.25\n")
+    c = load_config(DI3, overlays=[a, b])
+    assert c.solver["penalty_initial"] == 0.25 and c.solver["seed"] == 1
+    assert c.overlays == (str(a), str(b))
+    c = load_config(DI3, overlays=[b, a])
+    assert c.solver["penalty_initial"] == 0.5
+    c = load_config(DI3, ["solver.penalty_initial=2.0"], overlays=[a, b])
+    assert c.solver["penalty_initial"] == 2.0 and c.solver["seed"] == 1
+    c = load_config(DI3, {("solver", "seed"): 9}, overlays=[a])
+    assert c.solver["seed"] == 9
+    # a None value of a dict overlay resets the key to its default
+    c = load_config(DI3, overlays=[a, {"solver": {"seed": None}}])
+    assert c.solver["seed"] == SCHEMA["solver"]["seed"].default
+
+
+@pytest.mark.parametrize(
+    "text, field, reason",
+    [
+        ("[solver]\nbogus = 1\n", "solver.bogus", "unknown key"),
+        ("[bogus]\nx = 1\n", "[bogus]", "unknown section"),
+        ("knots = 5\n", "[knots]", "unknown section"),
+        ("[solver]\npenalty_initial = 0\n", "solver.penalty_initial", "must be > 0"),
+        ('[problem]\nknots = "5"\n', "problem.knots", "must be an integer"),
+        ('[solver]\nmethod = "bogus"\n', "solver.method", "must be one of"),
+        ("[solver\n", "", "TOML syntax error"),
+    ],
+)
+def test_bad_overlay_raises_one_line_naming_the_overlay(tmp_path, text, field, reason):
+    ov = _overlay(tmp_path, "bad_overlay.toml", text)
+    with pytest.raises(ConfigError) as info:
+        load_config(DI3, overlays=[ov])
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"{ov}: {field}"), msg
+    assert reason in msg, msg
+
+
+def test_bad_dict_overlay_and_bad_overlay_type():
+    with pytest.raises(ConfigError, match=r"^<overlay 2>: solver\.bogus: unknown key"):
+        load_config(DI3, overlays=[{}, {"solver": {"bogus": 1}}])
+    with pytest.raises(ConfigError, match="expected a TOML file path or a dict"):
+        load_config(DI3, overlays=[3])
+
+
+def test_missing_overlay_file(tmp_path):
+    missing = tmp_path / "no_such_overlay.toml"
+    with pytest.raises(ConfigError, match=r"no_such_overlay\.toml: file not found$") as info:
+        load_config(DI3, overlays=[missing])
+    assert str(info.value).startswith(str(missing))
+
+
+def test_overlay_consistency_checked_on_the_layered_config(tmp_path):
+    """Each field of an overlay is valid alone; the checks between fields run on the result."""
+    ov = _overlay(tmp_path, "ov.toml", "[waypoint]\nknot = 99\n")
+    with pytest.raises(ConfigError, match="waypoint.knot: 99 exceeds problem.knots"):
+        load_config(DI3, overlays=[ov])
+
+
+def test_every_shipped_overlay_is_listed():
+    assert sorted(p.name for p in OVERLAYS.glob("*.toml")) == sorted(SHIPPED_OVERLAYS)
+
+
+@pytest.mark.parametrize(
+    "name, config",
+    [(n, c) for n, (configs, _) in SHIPPED_OVERLAYS.items() for c in configs],
+    ids=lambda v: v if isinstance(v, str) else getattr(v, "stem", "builtin"),
+)
+def test_shipped_overlay_equals_its_set_list(name, config):
+    sets = SHIPPED_OVERLAYS[name][1]
+    c = load_config(config, overlays=[OVERLAYS / name])
+    assert c.to_dict() == load_config(config, sets).to_dict()
+    assert c.overlays == (str(OVERLAYS / name),)
+    assert c.to_dict() != load_config(config).to_dict()
+
+
+@pytest.mark.parametrize("config", R19_CONFIGS, ids=lambda p: p.stem)
+def test_r19_schedules_layered_as_the_experiments_do(config):
+    budget, tuned = (SHIPPED_OVERLAYS[n][1] for n in ("r19_budget.toml", "r19_tuned.toml"))
+    layered = load_config(
+        config, overlays=[OVERLAYS / "r19_budget.toml", OVERLAYS / "r19_tuned.toml"]
+    )
+    assert layered.to_dict() == load_config(config, budget + tuned).to_dict()
+    batch = load_config(
+        None, overlays=[OVERLAYS / "batch_tuned.toml", OVERLAYS / "batch_caps.toml"]
+    )
+    sets = SHIPPED_OVERLAYS["batch_tuned.toml"][1] + SHIPPED_OVERLAYS["batch_caps.toml"][1]
+    assert batch.to_dict() == load_config(None, sets).to_dict()
+
+
+# --- defaults with one source ------------------------------------------------------------------
+
+
+def test_load_start_and_goal_defaults():
+    import numpy as np
+
+    unset = {"formation": {"load_start": None, "load_goal": None}}
+    c = load_config(DI3, overlays=[unset])
+    assert c.formation["load_start"] is None and c.formation["load_goal"] is None
+    np.testing.assert_array_equal(c.load_start(), [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(c.load_goal(), [C.DEFAULT_GOAL_DISTANCE, 0.0, 0.0])
+    np.testing.assert_array_equal(c.load_goal(start=[1.0, 2.0, 3.0]), [11.0, 2.0, 3.0])
+    c = load_config(DI2, ["formation.load_start=[1, 2]"], overlays=[unset])
+    np.testing.assert_array_equal(c.load_start(), [1.0, 2.0])
+    np.testing.assert_array_equal(c.load_goal(), [11.0, 2.0])
+    c = load_config(DI3, ["formation.load_goal=[1, 2, 3]"])
+    np.testing.assert_array_equal(c.load_goal(), [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(c.load_goal(start=[5.0, 5.0, 5.0]), [1.0, 2.0, 3.0])
+    assert c.load_goal().dtype == np.float64
+
+
+@pytest.mark.parametrize(
+    "agent, dim, model, load, agent_sizes",
+    [
+        ("quadrotor", 3, "force", (6, 9), (13, 7)),
+        ("quadrotor", 3, "tension", (6, 3), (13, 5)),
+        ("double_integrator", 3, "force", (6, 9), (6, 6)),
+        ("double_integrator", 2, "force", (4, 6), (4, 4)),
+        ("double_integrator", 2, "tension", (4, 3), (4, 3)),
+    ],
+)
+def test_body_sizes_come_from_the_models(agent, dim, model, load, agent_sizes):
+    problem = dict(agent=agent, dim=dim, num_agents=3, cable_model=model)
+    assert C.body_sizes(problem) == {"load": load, "agent": agent_sizes}
+    models = C.body_models(problem)
+    assert (models["agent"].nx, models["agent"].nu) == agent_sizes

@@ -1,12 +1,57 @@
-"""Every script in experiments/ runs in its quick mode (so the examples never rot)."""
+"""Every script in experiments/ runs in its quick mode (so the examples never rot); the scripts
+share experiments/common.py and take their settings from overlay files, not --set lists."""
 
+import ast
+import importlib.util
+import re
 import sys
 
 import numpy as np
 import pytest
 from conftest import ROOT
 
-sys.path.insert(0, str(ROOT / "experiments"))
+EXPERIMENTS = ROOT / "experiments"
+sys.path.insert(0, str(EXPERIMENTS))
+SCRIPTS = sorted(p for p in EXPERIMENTS.glob("*.py") if p.name != "common.py")
+SET_STRING = re.compile(r"^[a-z_]+\.[a-z_]+\s*=")  # 'section.key=value'
+
+
+def _imports(path):
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            out.add((node.module or "").split(".")[0])
+    return out
+
+
+@pytest.mark.parametrize("path", SCRIPTS, ids=lambda p: p.stem)
+def test_scripts_import_common_not_each_other(path):
+    others = {p.stem for p in SCRIPTS} - {path.stem}
+    imported = _imports(path)
+    assert "common" in imported
+    assert not imported & others, imported & others
+    assert "sys" not in imported  # the path set-up lives in common.py
+
+
+@pytest.mark.parametrize("path", SCRIPTS, ids=lambda p: p.stem)
+def test_scripts_pass_no_set_strings(path):
+    strings = [
+        n.value
+        for n in ast.walk(ast.parse(path.read_text()))
+        if isinstance(n, ast.Constant) and isinstance(n.value, str)
+    ]
+    assert not [t for t in strings if SET_STRING.match(t)]
+
+
+def test_common_overlays_exist():
+    import common
+
+    for name in ("R19_BUDGET", "R19_TUNED", "BATCH_TUNED", "BATCH_CAPS"):
+        assert getattr(common, name).is_file(), name
+    for overlays in common.SCHEDULES.values():
+        assert all(p.is_file() for p in overlays)
 
 
 def test_reproduce_r19_quick(tmp_path):
@@ -15,7 +60,7 @@ def test_reproduce_r19_quick(tmp_path):
     rows = reproduce_r19.main(["--quick", "--out", str(tmp_path)])
     by_method = {r["method"]: r for r in rows}
     assert by_method["joint"]["status"] == "converged"
-    # the tuned schedule (team presolve) meets the issue's 1 % optimality on B
+    # the tuned schedule (team presolve) is within 1 % of the joint cost on B
     tuned = by_method["admm (tuned)"]
     assert tuned["status"] == "converged" and tuned["violation"] <= 1e-4
     assert tuned["cost"] <= 1.01 * by_method["joint"]["cost"]
@@ -52,6 +97,7 @@ def test_bench_admm_quick():
     assert joint["status"] == 0
 
 
+@pytest.mark.ipopt
 def test_ipopt_baseline_imports_or_skips():
     pytest.importorskip("casadi")
     from baselines import ipopt_joint
@@ -103,6 +149,8 @@ def test_bench_quick():
     assert 0 < rows[-2]["lane_utilisation"] <= 1 and rows[-1]["lane_utilisation"] == 1
     joint = rows[-5]
     assert joint["success"] == 1.0
+    if importlib.util.find_spec("casadi") is not None:  # with CasADi the Ipopt row is there
+        assert methods[0] == "casadi+ipopt (loop)"
     if methods[0] == "casadi+ipopt (loop)":  # the joint solve reaches Ipopt's cost or better
         assert joint["median_cost_gap"] < 0.05
 
@@ -112,7 +160,18 @@ def test_penalty_study_quick():
 
     rows, stops = penalty_study.main(["--quick"])
     assert len(rows) == len(penalty_study.CONSTANT)
-    # constant penalties never stop (tolerance 0); the previous schedule stops on its own
+    # constant penalties never stop (tolerance 0); the unheld geometric schedule stops
     assert all(np.isfinite(r["cost"]) and r["violation"] > 0 for r in rows)
     previous = stops[0]
     assert previous["status"] == 0 and previous["violation"] <= 1e-4
+
+
+def test_startup_quick():
+    import startup
+
+    rows = startup.main(["--quick"])
+    runs = [r["run"] for r in rows]
+    assert runs[:2] == ["import jax", "import jaxadmm"]
+    assert runs[2:4] == ["solve, caches off", "solve, first (empty cache)"]
+    assert runs[4].startswith("solve, cached")
+    assert all(r["wall_s"] > 0 for r in rows)

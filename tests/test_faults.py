@@ -21,7 +21,6 @@ from jaxadmm.app import build
 from jaxadmm.app import results as io
 from jaxadmm.app.config import ConfigError, load_config
 from jaxadmm.core.status import Status
-from jaxadmm.team import model as tm
 
 SMALL = ["problem.knots=5", "solver.max_outer_iterations=1"]
 LABELS = {s.label for s in Status if s != Status.RUNNING}
@@ -57,7 +56,7 @@ def test_nan_initial_guess_is_non_finite(base, monkeypatch, tmp_path):
         team, data, guess = real(config)
         return team, data, build.Guess(guess.UL, guess.UA.at[1, 2, 0].set(jnp.nan))
 
-    monkeypatch.setattr(tm, "from_config", nan_guess)
+    monkeypatch.setattr(build, "from_config", nan_guess)
     # loose tolerances: only the non-finite check can stop it being reported converged
     sol = jaxadmm.solve(base.replace(solver={"constraint_tolerance": 1e6, "dual_tolerance": 1e6}))
     assert_honest(sol)
@@ -82,7 +81,7 @@ def test_nan_initial_guess_is_non_finite(base, monkeypatch, tmp_path):
     ],
 )
 def test_zero_mass_body_is_a_config_error(base, monkeypatch, edit, field):
-    monkeypatch.setattr(tm, "from_config", lambda c: pytest.fail("built a team"))
+    monkeypatch.setattr(build, "from_config", lambda c: pytest.fail("built a team"))
     if field is None:
         assert base.replace(**edit)
         return

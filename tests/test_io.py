@@ -1,4 +1,4 @@
-"""Result files (issue 7): atomic writes, refusing to overwrite, and strict reading back.
+"""Result files: atomic writes, refusing to overwrite, and strict reading back.
 
 No solver here: a fake `Solution` with the real field layout stands in (fast, no JAX compile).
 """
@@ -356,3 +356,71 @@ def test_load_result_uses_allow_pickle_false(good_run, monkeypatch):
     monkeypatch.setattr(np, "load", spy)
     io.load_result(good_run)
     assert seen.get("allow_pickle") is False
+
+
+# --- module structure and the summary ----------------------------------------------------------
+
+
+def test_plots_imports_no_jaxadmm_module():
+    """results imports plots (for the figures), so plots must not import results: it is
+    handed the atomic writer instead."""
+    import ast
+
+    tree = ast.parse((IO_PY.parent / "plots.py").read_text())
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    assert not [m for m in names if m.startswith("jaxadmm")], names
+
+
+def test_summary_from_solution_fields(tmp_path):
+    import jaxadmm
+    from jaxadmm.app import solve
+
+    config = jaxadmm.load_config(
+        pathlib.Path(__file__).parents[1] / "configs" / "ral20_doorway.toml"
+    )
+    d, b, N = config.problem["dim"], config.problem["num_agents"], config.problem["knots"]
+    s = fake_solution(N=N, b=b, d=d, value=0.5)
+    fields = dict(
+        method="admm",
+        status="converged",
+        status_code=0,
+        converged=True,
+        outer_iterations=2,
+        cost=float("nan"),
+        max_violation=1e-5,
+        max_cable_length_error_m=0.0,
+        solve_time_s=1.0,
+        compile_time_s=2.0,
+        config=config,
+    )
+    keep = ("t", "load_states", "load_controls", "agent_states", "agent_controls", "history")
+    sol = solve.Solution(**fields, **{k: getattr(s, k) for k in keep})
+    out = io.summary(sol)
+    assert list(out) == [
+        "status",
+        "converged",
+        "method",
+        "outer_iterations",
+        "solve_time_s",
+        "compile_time_s",
+        "cost",
+        "max_violation",
+        "max_cable_length_error_m",
+        "load_start",
+        "load_goal",
+        "model",
+        "config",
+        "overlays",
+        "obstacles",
+        "limits",
+    ]
+    assert out["load_start"] == [0.5] * d and out["config"] == config.name
+    assert out["overlays"] == []
+    assert (out["model"]["num_agents"], out["model"]["N"]) == (b, N)
+    assert len(out["obstacles"]) == len(config.obstacles["vertical"] or []) + len(
+        config.obstacles["horizontal"] or []
+    )
+    assert all(v is not None and v is not False for v in out["limits"].values())
+    io.save(sol, tmp_path / "run", figures=False)
+    assert io.load_result(tmp_path / "run")[1] == json.loads(io._json_bytes(out))

@@ -56,7 +56,7 @@ def test_imports_respect_layers(path):
         if other is None:  # the package face or a public name of it
             assert me == "jaxadmm", f"{me} imports the package face ({target})"
             continue
-        if (me.startswith("jaxadmm.viewer") and layer(target) == "app"):
+        if me.startswith("jaxadmm.viewer") and layer(target) == "app":
             assert any(target.startswith(m) for m in VIEWER_MAY_IMPORT), (me, target)
             continue
         if any(me == a and target.startswith(b) for a, b in ALLOWED_UPWARD):

@@ -1,5 +1,5 @@
 """`jaxadmm solve --view`: the compiled ADMM loop feeds the live viewer after every outer
-iteration through the progress hook; a solve without it has no host callback at all."""
+iteration through the progress callback; a solve without it has no host callback at all."""
 
 import threading
 
@@ -25,11 +25,7 @@ def test_progress_hook_feeds_the_live_view_every_outer_iteration():
         seen.append((int(i), np.array(XL), np.array(XA)))
         live.update(int(i), XL, XA, float(violation), float(cost))
 
-    admm.set_progress_hook(hook)
-    try:
-        sol = jaxadmm.solve(config, "admm", progress=True)
-    finally:
-        admm.set_progress_hook(None)
+    sol = jaxadmm.solve(config, "admm", progress=hook)
     assert [i for i, _, _ in seen] == list(range(sol.outer_iterations))
     # the last update is the returned trajectory
     np.testing.assert_allclose(seen[-1][1], sol.load_states)
@@ -44,5 +40,6 @@ def test_a_plain_solve_compiles_no_host_callback():
     team, data, guess = build.from_config(config)
     args = (team, data, guess.UL, guess.UA, solver.admm_settings(config))
     plain = admm.solve.lower(*args, **solver.admm_static(config, "admm")).as_text()
-    live = admm.solve.lower(*args, **solver.admm_static(config, "admm", progress=True)).as_text()
+    hook = lambda *values: None
+    live = admm.solve.lower(*args, **solver.admm_static(config, "admm", progress=hook)).as_text()
     assert "callback" not in plain and "callback" in live

@@ -73,7 +73,7 @@ def test_point_to_point_config_for_every_team_size(L):
     radius, length = (1.2, 1.55) if L <= 6 else (3.0, 3.875)
     assert fm["radius"] == radius and fm["cable_length"] == length
     assert fm["height"] == pytest.approx(np.sqrt(length**2 - radius**2))
-    summary = json.loads(json.dumps(jaxadmm.app.solve.model_summary(config)))
+    summary = json.loads(json.dumps(io.model_summary(config)))
     assert summary["num_agents"] == L and summary["cable_length"] == [length] * L
 
 
@@ -88,7 +88,7 @@ def test_rounds_variant_reports_its_consistency_honestly():
     h = sol.history
     assert sol.outer_iterations == h["max_violation"].size >= 2
     assert np.all(h["primal_residual"] <= 1e-3)  # constraints of the subproblems
-    moved = h["dual_residual"]  # agents' motion per round
+    moved = h["agent_motion"]  # agents' motion per round
     assert np.all(np.diff(moved) < 0), moved
     assert sol.converged == (sol.max_violation <= config.solver["constraint_tolerance"])
     assert sol.max_violation == pytest.approx(max(moved[-1], h["primal_residual"][-1]))

@@ -191,14 +191,84 @@ def test_double_integrator_energy_under_constant_force(method):
     np.testing.assert_allclose(ke - ke[0], work, atol=1e-10)
 
 
-def _make_result(agent, cable_model, method, compat=False, seed=0):
-    """Simulate a small coupled system forward and export it in result.npz format."""
-    rng = np.random.default_rng(seed)
-    dim = 3
-    b, N, dt = 3, 8, 0.2
-    d = np.sqrt(8 / 3)
-    m_a, m_l = (0.5 if agent == "quadrotor" else 1.0), 1.0
-    model = dict(
+# ------------------------------------------------------------------ exports it did not make
+# The positive checks of ``resimulate`` below feed it trajectories that reference_sim did not
+# produce: closed-form solutions (a static equilibrium of a tilted team, piecewise-constant
+# accelerations) and a second simulator written separately here from the same equations
+# (scipy's Rotation for R(q), Butcher tableaux for the Runge-Kutta methods).  If the reference
+# simulator's physics or integrators were wrong, these tests would fail.
+
+E3 = np.array([0.0, 0.0, 1.0])
+TABLEAUX = {  # (A, b) of the explicit methods (Kutta's third order for rk3)
+    "midpoint": ([[0, 0], [0.5, 0]], [0, 1]),
+    "rk3": ([[0, 0, 0], [0.5, 0, 0], [-1, 2, 0]], [1 / 6, 2 / 3, 1 / 6]),
+    "rk4": (
+        [[0, 0, 0, 0], [0.5, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 1, 0]],
+        [1 / 6, 1 / 3, 1 / 3, 1 / 6],
+    ),
+}
+
+
+def _rotation(q):
+    """Body-to-world rotation of a scalar-first quaternion (scipy normalises; it is scalar last)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+
+
+def _half_omega(w):
+    """Matrix M with M q = ½ q ⊗ (0, w) for a scalar-first q."""
+    wx, wy, wz = w
+    return 0.5 * np.array(
+        [[0, -wx, -wy, -wz], [wx, 0, wz, -wy], [wy, -wz, 0, wx], [wz, wy, -wx, 0]], dtype=float
+    )
+
+
+def _quad_field(u, f_ext, mass, g):
+    """ẋ of the 13-state quadrotor with rotor forces u (1..4) and an external force."""
+    Jm = np.diag(J)
+    u1, u2, u3, u4 = u
+    tau = np.array([ARM * (u2 - u4), ARM * (u3 - u1), KM * (u1 - u2 + u3 - u4)])
+    thrust = np.array([0.0, 0.0, u1 + u2 + u3 + u4])
+
+    def f(x):
+        q, v, w = x[3:7], x[7:10], x[10:13]
+        acc = g + (_rotation(q) @ thrust + f_ext) / mass
+        wdot = np.linalg.solve(Jm, tau - np.cross(w, Jm @ w))
+        return np.concatenate([v, _half_omega(w) @ q, acc, wdot])
+
+    return f
+
+
+def _point_field(force, mass, g):
+    d = len(g)
+    return lambda x: np.concatenate([x[d:], np.asarray(force) / mass + g])
+
+
+def _independent_step(f, x, dt, method, quad):
+    if method == "semi_implicit_euler":
+        xd = f(x)
+        if quad:
+            v1, w1 = x[7:10] + dt * xd[7:10], x[10:13] + dt * xd[10:13]
+            q1 = x[3:7] + dt * _half_omega(w1) @ x[3:7]
+            xn = np.concatenate([x[0:3] + dt * v1, q1, v1, w1])
+        else:
+            d = len(x) // 2
+            v1 = x[d:] + dt * xd[d:]
+            xn = np.concatenate([x[:d] + dt * v1, v1])
+    else:
+        A, b = TABLEAUX[method]
+        ks = []
+        for i in range(len(b)):
+            ks.append(f(x + dt * sum((A[i][j] * ks[j] for j in range(i)), np.zeros_like(x))))
+        xn = x + dt * sum(bi * k for bi, k in zip(b, ks))
+    if quad:
+        xn[3:7] /= np.linalg.norm(xn[3:7])
+    return xn
+
+
+def _model(agent, cable_model, method, dim, b, N, dt, m_a, m_l, d, compat):
+    return dict(
         dim=dim,
         agent=agent,
         num_agents=b,
@@ -214,68 +284,191 @@ def _make_result(agent, cable_model, method, compat=False, seed=0):
         km=KM,
         report_compat=compat,
     )
-    g = np.array([0, 0, -G])
-    nrot = 4 if agent == "quadrotor" else dim
+
+
+def _formation(dim, b, phi):
+    """Unit cable directions e_i (load to agent) at elevation phi, azimuths evenly spread."""
+    if dim == 2:
+        return np.array([[np.cos(a), np.sin(a)] for a in np.linspace(phi, np.pi - phi, b)])
+    th = 2 * np.pi * np.arange(b) / b
+    return np.stack(
+        [np.cos(phi) * np.cos(th), np.cos(phi) * np.sin(th), np.full(b, np.sin(phi))], 1
+    )
+
+
+def _independent_export(agent, cable_model, method, compat=False, dim=3, seed=0):
+    """A small coupled system simulated by the separately written simulator above."""
+    rng = np.random.default_rng(seed)
+    quad = agent == "quadrotor"
+    b = 3 if dim == 3 else 2
+    N, dt, d = 8, 0.2, np.sqrt(8 / 3)
+    m_a, m_l = (0.5 if quad else 1.0), 1.0
+    model = _model(agent, cable_model, method, dim, b, N, dt, m_a, m_l, d, compat)
+    g = np.zeros(dim)
+    g[-1] = -G
+    nrot = 4 if quad else dim
     ncab = dim if cable_model == "force" else 1
+    nx = 13 if quad else 2 * dim
     XL = np.zeros((N, 2 * dim))
-    nx = 13 if agent == "quadrotor" else 2 * dim
     XA = np.zeros((b, N, nx))
-    for i in range(b):
-        th = 2 * np.pi * i / b
-        XA[i, 0, :3] = [0.9428 * np.cos(th), 0.9428 * np.sin(th), 4 / 3]
-        if agent == "quadrotor":
-            XA[i, 0, 3] = 1.0
+    XA[:, 0, :dim] = d * _formation(dim, b, np.arcsin(np.sqrt(2 / 3)))
+    if quad:
+        XA[:, 0, 3] = 1.0
     UL = np.zeros((N - 1, b * dim if cable_model == "force" else b))
     UA = np.zeros((b, N - 1, nrot + ncab))
-    mask = np.array([1, 1, 0.0]) if (compat and agent != "quadrotor") else np.ones(b)
-    gl = np.zeros(3) if (compat and agent == "quadrotor") else g
+    # report_compat: the 3-D double-integrator load ignores cable 3, the quadrotors' load has
+    # no gravity (physically correct otherwise)
+    mask = np.array([1.0, 1.0, 0.0]) if (compat and not quad and dim == 3) else np.ones(b)
+    g_load = np.zeros(dim) if (compat and quad) else g
     for k in range(N - 1):
-        ftot = np.zeros(3)
+        f_total = np.zeros(dim)
         for i in range(b):
-            dvec = XA[i, k, :3] - XL[k, :3]
-            dvec /= np.linalg.norm(dvec)
+            e = XA[i, k, :dim] - XL[k, :dim]
+            e /= np.linalg.norm(e)
             gam = 4.0 + rng.normal()
             if cable_model == "force":
-                fl = gam * dvec + 0.1 * rng.normal(size=3)
-                UL[k, i * 3 : (i + 1) * 3] = fl
-                fa = -fl
-                UA[i, k, nrot:] = fa
+                f_load = gam * e + 0.1 * rng.normal(size=dim)
+                UL[k, i * dim : (i + 1) * dim] = f_load
+                f_agent = -f_load
+                UA[i, k, nrot:] = f_agent
             else:
-                UL[k, i] = gam
-                UA[i, k, nrot] = gam
-                fl, fa = gam * dvec, -gam * dvec
-            ftot += mask[i] * fl
-            ua = (
-                (M * G / 4 + 1.0 + 0.1 * rng.normal(size=4))
-                if agent == "quadrotor"
-                else rng.normal(size=3) + 10.0
-            )
-            UA[i, k, :nrot] = ua
-            if agent == "quadrotor":
-                fx = lambda x: quad_dynamics(x, ua, fa, m_a, J, ARM, KM)
+                UL[k, i] = UA[i, k, nrot] = gam
+                f_load, f_agent = gam * e, -gam * e
+            f_total += mask[i] * f_load
+            if quad:
+                u = m_a * G / 4 + 1.0 + 0.1 * rng.normal(size=4)
+                f = _quad_field(u, f_agent, m_a, g)
             else:
-                fx = lambda x: double_integrator_dynamics(x, ua, fa, m_a, g)
-            XA[i, k + 1] = step(fx, XA[i, k], dt, method)
-        XL[k + 1] = step(lambda x: load_dynamics(x, ftot, m_l, gl), XL[k], dt, method)
+                u = rng.normal(size=dim) + 10.0
+                f = _point_field(u + f_agent, m_a, g)
+            UA[i, k, :nrot] = u
+            XA[i, k + 1] = _independent_step(f, XA[i, k], dt, method, quad)
+        XL[k + 1] = _independent_step(_point_field(f_total, m_l, g_load), XL[k], dt, method, False)
     res = dict(
         t=dt * np.arange(N), load_states=XL, load_controls=UL, agent_states=XA, agent_controls=UA
     )
     return res, model
 
 
+def _quat_axis_angle(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+
+
+def _static_team(agent, cable_model, method, yaw=(0.3, -1.1, 2.0)):
+    """Closed form: a load hanging at rest under three hovering agents, no integration.
+
+    Load: Σ γ e_i + m_L g = 0 with e_i the unit cable directions, so γ = m_L G / (3 sin φ).
+    Quadrotor i: thrust T R(q) e3 = m_a G e3 + γ e_i (tilted along the cable), equal rotor
+    forces T/4 (no torque), ω = 0, and any yaw about the body z axis.  Double integrator:
+    u = m_a G e3 + γ e_i.  Every state stays where it is, for every integrator.
+    """
+    quad = agent == "quadrotor"
+    b, N, dt, d, phi = 3, 6, 0.1, 1.2, np.deg2rad(50.0)
+    m_a, m_l = (0.5 if quad else 0.8), 1.3
+    model = _model(agent, cable_model, method, 3, b, N, dt, m_a, m_l, d, False)
+    r_load = np.array([0.3, -0.2, 1.0])
+    e = _formation(3, b, phi)
+    gam = m_l * G / (3 * np.sin(phi))
+    XL = np.tile(np.concatenate([r_load, np.zeros(3)]), (N, 1))
+    xa, ua = [], []
+    for i in range(b):
+        need = m_a * G * E3 + gam * e[i]  # what the rotors (or u) must supply
+        if quad:
+            tilt = np.arccos(need[2] / np.linalg.norm(need))
+            q = quat_mult(_quat_axis_angle(np.cross(E3, need), tilt), _quat_axis_angle(E3, yaw[i]))
+            x = np.concatenate([r_load + d * e[i], q, np.zeros(6)])
+            u = np.full(4, np.linalg.norm(need) / 4)
+        else:
+            x = np.concatenate([r_load + d * e[i], np.zeros(3)])
+            u = need
+        cab = -gam * e[i] if cable_model == "force" else [gam]
+        xa.append(np.tile(x, (N, 1)))
+        ua.append(np.tile(np.concatenate([u, cab]), (N - 1, 1)))
+    if cable_model == "force":
+        UL = np.tile((gam * e).reshape(-1), (N - 1, 1))
+    else:
+        UL = np.full((N - 1, b), gam)
+    res = dict(
+        t=dt * np.arange(N),
+        load_states=XL,
+        load_controls=UL,
+        agent_states=np.stack(xa),
+        agent_controls=np.stack(ua),
+    )
+    return res, model
+
+
+@pytest.mark.parametrize("method", INTEGRATORS)
+@pytest.mark.parametrize("cable_model", ["force", "tension"])
+@pytest.mark.parametrize("agent", ["quadrotor", "double_integrator"])
+def test_resimulate_static_team_equilibrium(agent, cable_model, method):
+    res, model = _static_team(agent, cable_model, method)
+    out = resimulate(res, model)
+    assert out["max_state_error"] < 1e-12
+    assert out["cable_length_error"].max() < 1e-12
+    if cable_model == "tension":
+        assert resimulate(res, model, direction="coupled")["max_state_error"] < 1e-12
+    # a heavier load no longer hangs still; with the quadrotors, a mirrored tilt (q -> q*)
+    # points the thrust the wrong way
+    assert resimulate(res, dict(model, load_mass=1.5))["load_state_error"] > 1e-3
+    if agent == "quadrotor":
+        bad = dict(res, agent_states=res["agent_states"].copy())
+        bad["agent_states"][:, :, 4:7] *= -1
+        assert resimulate(bad, model)["agent_state_error"] > 1e-3
+
+
+@pytest.mark.parametrize("method", INTEGRATORS)
+@pytest.mark.parametrize("dim", [2, 3])
+def test_resimulate_piecewise_constant_acceleration(method, dim):
+    # double integrators + load, force model, random controls: each step has a constant
+    # acceleration a, so p+ = p + dt v + dt²/2 a (any order >= 2) or p + dt (v + dt a)
+    # (semi-implicit Euler), v+ = v + dt a: the exact discrete solution in closed form
+    rng = np.random.default_rng(7)
+    b = 3 if dim == 3 else 2
+    N, dt, m_a, m_l = 10, 0.15, 0.7, 1.9
+    model = _model("double_integrator", "force", method, dim, b, N, dt, m_a, m_l, 1.0, False)
+    g = np.zeros(dim)
+    g[-1] = -G
+    c = 1.0 if method == "semi_implicit_euler" else 0.5
+
+    def advance(x, a):
+        p, v = x[:dim], x[dim:]
+        return np.concatenate([p + dt * v + c * dt**2 * a, v + dt * a])
+
+    UL = rng.normal(size=(N - 1, b * dim))
+    UA = rng.normal(size=(b, N - 1, 2 * dim))
+    XL = np.zeros((N, 2 * dim))
+    XA = np.zeros((b, N, 2 * dim))
+    XL[0] = rng.normal(size=2 * dim)
+    XA[:, 0] = rng.normal(size=(b, 2 * dim))
+    for k in range(N - 1):
+        XL[k + 1] = advance(XL[k], UL[k].reshape(b, dim).sum(0) / m_l + g)
+        for i in range(b):
+            XA[i, k + 1] = advance(XA[i, k], (UA[i, k, :dim] + UA[i, k, dim:]) / m_a + g)
+    res = dict(
+        t=dt * np.arange(N), load_states=XL, load_controls=UL, agent_states=XA, agent_controls=UA
+    )
+    assert resimulate(res, model)["max_state_error"] < 1e-12
+    # gravity along the wrong axis is noticed
+    if dim == 3:
+        swapped = dict(res, load_states=XL[:, [0, 2, 1, 3, 5, 4]])
+        assert resimulate(swapped, model)["load_state_error"] > 1e-2
+
+
+@pytest.mark.parametrize("method", INTEGRATORS)
 @pytest.mark.parametrize("agent", ["quadrotor", "double_integrator"])
 @pytest.mark.parametrize("cable_model", ["force", "tension"])
 @pytest.mark.parametrize("compat", [False, True])
-def test_resimulate_reproduces_consistent_export(agent, cable_model, compat):
-    method = "rk3" if agent == "quadrotor" else "semi_implicit_euler"
-    res, model = _make_result(agent, cable_model, method, compat)
+def test_resimulate_reproduces_independent_export(agent, cable_model, compat, method):
+    res, model = _independent_export(agent, cable_model, method, compat)
     out = resimulate(res, model)
-    assert out["max_state_error"] < 1e-12
+    assert out["max_state_error"] < 1e-10
     assert out["cable_length_error"].shape == (3, model["N"])
     assert np.all(out["cable_length_error"][:, 0] < 1e-4)
     if cable_model == "tension":
         out2 = resimulate(res, model, direction="coupled")
-        assert out2["max_state_error"] < 1e-12
+        assert out2["max_state_error"] < 1e-10
     # the wrong physics is detected
     wrong = dict(model, report_compat=not compat)
     assert resimulate(res, wrong)["load_state_error"] > 1e-3
@@ -286,10 +479,20 @@ def test_resimulate_reproduces_consistent_export(agent, cable_model, compat):
     assert resimulate(bad, model)["agent_state_error"] > 1e-4
 
 
+@pytest.mark.parametrize("method", INTEGRATORS)
+@pytest.mark.parametrize("cable_model", ["force", "tension"])
+def test_resimulate_reproduces_independent_export_2d(cable_model, method):
+    res, model = _independent_export("double_integrator", cable_model, method, dim=2)
+    assert resimulate(res, model)["max_state_error"] < 1e-10
+    # gravity on the second axis: the same export read with another integrator family fails
+    other = "rk4" if method == "semi_implicit_euler" else "semi_implicit_euler"
+    assert resimulate(res, dict(model, integrator=other))["max_state_error"] > 1e-3
+
+
 def test_resimulate_explicit_flags_override_compat():
-    res, model = _make_result("double_integrator", "force", "rk4", compat=True)
+    res, model = _independent_export("double_integrator", "force", "rk4", compat=True)
     flagged = dict(model, report_compat=False, load_cable_mask=[1, 1, 0], load_gravity=True)
-    assert resimulate(res, flagged)["max_state_error"] < 1e-12
+    assert resimulate(res, flagged)["max_state_error"] < 1e-10
 
 
 def test_quat_modes_agree_on_unit_quaternions_only():

@@ -295,6 +295,22 @@ def test_bad_inputs_raise_viewer_input_error(tmp_path):
         assert isinstance(info.value, ValueError)
 
 
+def test_viewer_reads_the_result_schema_of_jaxadmm_app_results(tmp_path):
+    """One definition of the file format: the viewer's names are those of app.results."""
+    from jaxadmm.app import results
+    from jaxadmm.viewer import data
+
+    for name in ("REQUIRED_ARRAYS", "OPTIONAL_ARRAYS", "REQUIRED_MODEL_KEYS", "AGENT_KINDS"):
+        assert getattr(data, name) is getattr(results, name), name
+    assert data.OBSTACLE_FIELDS is results.OBSTACLE_FIELDS
+    arrays, summary = make_result()
+    d = _write(tmp_path / "npy", arrays, summary)
+    with open(d / results.RESULT_NPZ, "wb") as f:
+        np.save(f, np.arange(3))  # a single array under the archive's name
+    with pytest.raises(ViewerInputError, match=r"result\.npz: not an \.npz archive"):
+        load_run(d)
+
+
 def test_bad_batch_names_the_file(tmp_path, batch_dir):
     d = tmp_path / "batch"
     d.mkdir()

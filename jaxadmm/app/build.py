@@ -8,11 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxadmm.app.config import body_models
 from jaxadmm.core import costs
 from jaxadmm.models import (
     Quadrotor,
     default_gravity,
-    double_integrator,
     point_mass_params,
     quadrotor_params,
 )
@@ -66,6 +66,35 @@ def environment_from_config(config, dtype) -> envm.Environment:
     )
 
 
+def cable_lengths(config) -> np.ndarray:
+    """The cable lengths (b,): formation.cable_length (one for all or one per agent), or each
+    agent's distance from the load in the formation."""
+    p, fm = config.problem, config.formation
+    b = p["num_agents"]
+    if fm["cable_length"] is None:
+        offsets = formation_offsets(p["dim"], b, fm["radius"], fm["height"], fm["azimuth_offset"])
+        return np.linalg.norm(offsets, axis=1)
+    return np.broadcast_to(np.array(fm["cable_length"], float), (b,)).copy()
+
+
+def load_cable_mask(config) -> np.ndarray:
+    """Which cables' forces act on the load (b,): all (1.0), except under problem.report_compat
+    for 3-D double integrators, where R19's code ignored the third cable (0.0)."""
+    p = config.problem
+    b = p["num_agents"]
+    mask = np.ones(b)
+    if p["report_compat"] and p["agent"] == "double_integrator" and p["dim"] == 3 and b >= 3:
+        mask[2] = 0.0
+    return mask
+
+
+def load_has_gravity(config) -> bool:
+    """Whether gravity acts on the load: always, except under problem.report_compat with
+    quadrotors (R19's code left the load's gravity out there)."""
+    p = config.problem
+    return not (p["report_compat"] and p["agent"] == "quadrotor")
+
+
 def _waypoints(config, N):
     """(load (N, d), agents (b, N, d), weight (N,)) or None."""
     wp = config.waypoint
@@ -87,10 +116,7 @@ def from_config(config):
     dtype = jnp.float64 if p["dtype"] == "float64" else jnp.float32
     d, b, N = p["dim"], p["num_agents"], p["knots"]
     dt = config.dt
-    if p["agent"] == "quadrotor":
-        agent = Quadrotor(cable_model=p["cable_model"])
-    else:
-        agent = double_integrator(d, p["cable_model"])
+    agent = body_models(p)["agent"]
     team = Team(
         agent,
         b,
@@ -105,22 +131,12 @@ def from_config(config):
 
     # geometry
     offsets = formation_offsets(d, b, fm["radius"], fm["height"], fm["azimuth_offset"])
-    load_start = np.zeros(d) if fm["load_start"] is None else np.array(fm["load_start"])
-    load_goal = (
-        load_start + np.eye(d)[0] * 10.0 if fm["load_goal"] is None else np.array(fm["load_goal"])
-    )
-    if fm["cable_length"] is None:
-        lengths = np.linalg.norm(offsets, axis=1)
-    else:
-        lengths = np.broadcast_to(np.array(fm["cable_length"], float), (b,)).copy()
+    load_start, load_goal = config.load_start(), config.load_goal()
+    lengths = cable_lengths(config)
 
-    # parameters (report_compat: R19's code had no load gravity in the quadrotor case and
-    # ignored the third cable's force on the load in the 3-D double-integrator case)
-    compat = p["report_compat"]
-    load_gravity = np.zeros(d) if (compat and p["agent"] == "quadrotor") else gravity
-    mask = np.ones(b)
-    if compat and p["agent"] == "double_integrator" and d == 3 and b >= 3:
-        mask[2] = 0.0
+    # parameters (report_compat: see load_has_gravity and load_cable_mask)
+    load_gravity = gravity if load_has_gravity(config) else np.zeros(d)
+    mask = load_cable_mask(config)
     load_params = point_mass_params(d, lo["mass"], b, tuple(load_gravity), tuple(mask), dtype)
     masses = np.broadcast_to(np.array(ag["mass"], float), (b,))
     if p["agent"] == "quadrotor":
@@ -149,9 +165,12 @@ def from_config(config):
     xgL = np.concatenate([load_goal, np.zeros(d)])
 
     def agent_state(pos, q):
-        if p["agent"] == "quadrotor":
-            return np.concatenate([pos, q, np.zeros(6)])
-        return np.concatenate([pos, np.zeros(d)])
+        """At rest at pos; a quadrotor's attitude q follows its position in the state."""
+        x = np.zeros(agent.nx)
+        x[:d] = pos
+        if isinstance(agent, Quadrotor):
+            x[d : d + len(q)] = q
+        return x
 
     x0A = np.stack([agent_state(load_start + o, q) for o, q in zip(offsets, attitudes)])
     xgA = np.stack([agent_state(load_goal + o, q) for o, q in zip(offsets, attitudes)])
@@ -253,8 +272,8 @@ def initial_guess(
     for i in range(b):
         pull_down = max(forces[i] @ up, 0.0)  # vertical pull of cable i on agent i
         lift = agent_masses[i] * g + pull_down
-        if isinstance(agent, Quadrotor):
-            UA[i, :, :4] = lift / 4
+        if isinstance(agent, Quadrotor):  # the rotors share the lift
+            UA[i, :, : agent.n_act] = lift / agent.n_act
         else:
             UA[i, :, :d] = lift * up
         if team.cable_model == "force":

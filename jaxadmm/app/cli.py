@@ -25,6 +25,24 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def _config_options(parser) -> None:
+    """--overlay FILE and --set SECTION.KEY=VALUE (both repeatable; overlays first)."""
+    parser.add_argument(
+        "--overlay",
+        action="append",
+        default=[],
+        metavar="FILE.toml",
+        help="a settings overlay (a partial config) applied before --set (repeatable, in order)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config value (repeatable)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="jaxadmm",
@@ -38,13 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("config", nargs="?", help="TOML config (default: built-in r19_3quad)")
     s.add_argument("--method", choices=("admm", "admm-parallel", "joint", "rounds"))
     s.add_argument("--out", help="output directory (default runs/<config name>/)")
-    s.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override a config value (repeatable)",
-    )
+    _config_options(s)
     s.add_argument("--force", action="store_true", help="overwrite existing results")
     s.add_argument("--view", action="store_true", help="show the solve live in the viewer")
     s.add_argument("--quiet", action="store_true", help="no per-iteration lines")
@@ -70,13 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="problems per compiled call (default batch.chunk_size, 64)",
     )
     b.add_argument("--method", choices=("admm", "admm-parallel"))
-    b.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override a config value (repeatable)",
-    )
+    _config_options(b)
     b.add_argument("--force", action="store_true", help="overwrite an existing batch")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     v = sub.add_parser("view", help="serve the 3-D viewer of a run or batch directory")
@@ -94,6 +100,8 @@ def print_history(sol) -> None:
         extra = ""
         if "dual_residual" in h:
             extra = f"  dual {h['dual_residual'][i]:.3e}  penalty {h['penalty'][i]:.1e}"
+        elif "agent_motion" in h:
+            extra = f"  agents moved {h['agent_motion'][i]:.3e}"
         print(
             f"  outer {i + 1:3d}  max|c| {h['max_violation'][i]:.3e}  cost {h['cost'][i]:.6f}"
             f"{extra}",
@@ -106,25 +114,25 @@ def cmd_solve(args) -> int:
     from jaxadmm.app.cache import enable_compilation_cache
     from jaxadmm.app.config import ConfigError, load_config
     from jaxadmm.app.solve import solve
-    from jaxadmm.team import admm
 
     try:
-        config = load_config(args.config, args.set)
+        config = load_config(args.config, args.set, args.overlay)
         method = args.method or config.solver["method"]
         out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / config.name
         io.check_writable(out, args.force)
     except (ConfigError, io.OutputExistsError) as e:
         return _error(str(e))
     cache = enable_compilation_cache()
-    live = None
+    live = progress = None
     if args.view and method != "joint":
         # live updates come from a host callback compiled into the loop; only --view pays for it
         from jaxadmm.viewer import LiveView
 
         live = LiveView(dt=config.dt)
-        admm.set_progress_hook(
-            lambda i, v, d, c, p, XL, XA: live.update(int(i), XL, XA, float(v), float(c))
-        )
+
+        def progress(i, violation, dual, cost, penalty, XL, XA):
+            live.update(int(i), XL, XA, float(violation), float(cost))
+
     print(
         f"jaxadmm solve: {config.name} ({config.problem['num_agents']} "
         f"{config.problem['agent']}s, {config.problem['cable_model']} model, N = "
@@ -132,10 +140,7 @@ def cmd_solve(args) -> int:
         flush=True,
     )
     print(f"  compiling (persistent cache: {cache or 'off'}) and solving ...", flush=True)
-    try:
-        sol = solve(config, method, progress=live is not None)
-    finally:
-        admm.set_progress_hook(None)
+    sol = solve(config, method, progress=progress)
     if not args.quiet:
         print_history(sol)
     try:
@@ -176,7 +181,7 @@ def cmd_batch(args) -> int:
     from jaxadmm.app.config import ConfigError, load_config
 
     try:
-        config = load_config(args.config, args.set)
+        config = load_config(args.config, args.set, args.overlay)
         if args.num is None or args.num < 1:
             raise ConfigError(f"--num: must be >= 1, got {args.num}")
         if args.chunk is not None and args.chunk < 1:

@@ -1,8 +1,11 @@
 """Problem configuration: TOML files, validated before anything is compiled.
 
-`load_config(path, overrides)` reads a TOML file (or the built-in default), applies
-`section.key=value` overrides, checks every field against `SCHEMA` and returns a `Config`.
-Every problem is reported as one `ConfigError` (a ValueError) line: "FILE: section.key: reason".
+`load_config(path, overrides, overlays)` reads a TOML file (or the built-in default), layers
+the overlays on it in order (partial configs: TOML files with only some sections and keys,
+such as configs/overlays/*.toml), then the `section.key=value` overrides, checks every field
+against `SCHEMA` and returns a `Config` (which records the overlays it was built with).
+Every problem is reported as one `ConfigError` (a ValueError) line: "FILE: section.key: reason",
+FILE being the overlay that gave a bad key or value.
 """
 
 from __future__ import annotations
@@ -10,15 +13,22 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import os
 import pathlib
 import re
 import tomllib
+from collections.abc import Mapping
 from importlib import resources
 from types import MappingProxyType
 from typing import Any
 
+import numpy as np
+
+from jaxadmm.core.costs import error_dim
 from jaxadmm.core.integrators import INTEGRATORS
-from jaxadmm.models import CABLE_MODELS
+from jaxadmm.models import CABLE_MODELS, Body, Quadrotor, double_integrator
+from jaxadmm.models import load as load_body
+from jaxadmm.models.body_problem import BodyProblem
 
 AGENTS = ("quadrotor", "double_integrator")
 METHODS = ("admm", "admm-parallel", "joint", "rounds")
@@ -29,6 +39,7 @@ PRESOLVE_COSTS = ("load", "team")
 BATCH_SCHEDULERS = ("chunks", "refill", "loop")
 DEFAULT_CONFIG = "r19_3quad"
 QUADROTOR_BODY_RADIUS = 0.275  # m: arm length plus a propeller radius, for formation spacing
+DEFAULT_GOAL_DISTANCE = 10.0  # m along +x from the load's start: the default formation.load_goal
 
 
 class ConfigError(ValueError):
@@ -102,7 +113,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
             doc="scalar or one per agent; default sqrt(radius² + height²)",
         ),
         "load_start": F("vector", None, optional=True, doc="default the origin"),
-        "load_goal": F("vector", None, optional=True, doc="default +10 m in x"),
+        "load_goal": F(
+            "vector",
+            None,
+            optional=True,
+            doc=f"default +{DEFAULT_GOAL_DISTANCE:g} m in x",
+        ),
         "min_separation": F(
             "float",
             None,
@@ -315,7 +331,12 @@ BATCH_RANGES = (
 
 @dataclasses.dataclass(frozen=True)
 class Config:
-    """A validated configuration. Sections are read-only mappings: config.problem["knots"]."""
+    """A validated configuration. Sections are read-only mappings: config.problem["knots"].
+
+    name: the config file's stem; source: the config file (or "<built-in NAME>");
+    overlays: the overlays layered on it, in the order applied (their file paths as given,
+    "<overlay I>" for one given as a dict), for summaries and provenance.
+    """
 
     name: str
     source: str
@@ -328,10 +349,26 @@ class Config:
     obstacles: MappingProxyType
     waypoint: MappingProxyType
     batch: MappingProxyType
+    overlays: tuple[str, ...] = ()
 
     @property
     def dt(self) -> float:
         return self.problem["horizon"] / (self.problem["knots"] - 1)
+
+    def load_start(self) -> np.ndarray:
+        """The load's start position (d,): formation.load_start, or the origin."""
+        start = self.formation["load_start"]
+        return np.zeros(self.problem["dim"]) if start is None else np.array(start, float)
+
+    def load_goal(self, start=None) -> np.ndarray:
+        """The load's goal position (d,): formation.load_goal, or DEFAULT_GOAL_DISTANCE (10 m)
+        along +x from `start` (default `load_start()`)."""
+        goal = self.formation["load_goal"]
+        if goal is not None:
+            return np.array(goal, float)
+        d = self.problem["dim"]
+        start = self.load_start() if start is None else np.asarray(start, float)
+        return start + np.eye(d)[0] * DEFAULT_GOAL_DISTANCE
 
     def clearance(self, body: str) -> float:
         """How far the body ("agent" or "load") keeps its centre off an obstacle's surface:
@@ -344,11 +381,12 @@ class Config:
         return {s: copy.deepcopy(dict(getattr(self, s))) for s in SCHEMA}
 
     def replace(self, **sections) -> Config:
-        """A new config with some sections' keys changed: replace(solver={"method": "joint"})."""
+        """A new config with some sections' keys changed: replace(solver={"method": "joint"})
+        (name, source and overlays kept)."""
         raw = self.to_dict()
         for sec, values in sections.items():
             raw[sec].update(values)
-        return from_dict(raw, self.source, self.name)
+        return from_dict(raw, self.source, self.name, self.overlays)
 
 
 def _one_line(text) -> str:
@@ -472,25 +510,36 @@ def parse_override(text: str, source: str = "--set"):
     return section, key, value
 
 
-def from_dict(raw: dict, source: str = "<dict>", name: str = "config") -> Config:
-    """Validate a nested dict (sections of keys) into a Config.
-
-    Raises ConfigError (a ValueError) with one line "SOURCE: section.key: reason" for the first
-    problem found. A key whose value is None counts as absent (for `Config.to_dict` round trips).
-    """
+def _check_sections(source, raw):
+    """raw is a table of known sections, each a table of keys (a config or an overlay)."""
     if not isinstance(raw, dict):
         _fail(source, "<top level>", f"must be a table of sections, got {_show(raw)}")
-    out = {}
     for section in raw:
         if section not in SCHEMA:
             _fail(source, f"[{section}]", f"unknown section (known: {', '.join(SCHEMA)})")
         if not isinstance(raw[section], dict):
             _fail(source, f"[{section}]", "must be a table of keys")
+
+
+def _check_keys(source, section, given):
+    fields = SCHEMA[section]
+    for key in given:
+        if key not in fields:
+            _fail(source, f"{section}.{key}", f"unknown key (known: {', '.join(fields)})")
+
+
+def from_dict(raw: dict, source: str = "<dict>", name: str = "config", overlays=()) -> Config:
+    """Validate a nested dict (sections of keys) into a Config.
+
+    Raises ConfigError (a ValueError) with one line "SOURCE: section.key: reason" for the first
+    problem found. A key whose value is None counts as absent (for `Config.to_dict` round trips).
+    overlays: recorded in `Config.overlays` (a re-validated config passes its own on).
+    """
+    _check_sections(source, raw)
+    out = {}
     for section, fields in SCHEMA.items():
         given = {k: v for k, v in raw.get(section, {}).items() if v is not None}
-        for key in given:
-            if key not in fields:
-                _fail(source, f"{section}.{key}", f"unknown key (known: {', '.join(fields)})")
+        _check_keys(source, section, given)
         values = {}
         for key, f in fields.items():
             if key in given:
@@ -502,19 +551,36 @@ def from_dict(raw: dict, source: str = "<dict>", name: str = "config") -> Config
         out[section] = values
     _apply_preset(raw.get("formation", {}), out)
     _check_consistency(source, out)
-    return Config(name=name, source=source, **{s: MappingProxyType(v) for s, v in out.items()})
+    return Config(
+        name=name,
+        source=source,
+        overlays=tuple(overlays),
+        **{s: MappingProxyType(v) for s, v in out.items()},
+    )
 
 
-def body_sizes(problem: dict) -> dict:
+def body_models(problem) -> dict[str, Body]:
+    """The body models of a problem section: {"load": PointMass, "agent": Quadrotor or
+    PointMass} (jaxadmm.models), the source of every state and control width."""
+    d, b, model = problem["dim"], problem["num_agents"], problem["cable_model"]
+    if problem["agent"] == "quadrotor":
+        agent = Quadrotor(cable_model=model)
+    else:
+        agent = double_integrator(d, model)
+    return {"load": load_body(d, b, model), "agent": agent}
+
+
+def body_sizes(problem) -> dict:
     """State and control widths of the load and the agents of a problem section:
     {"load": (nx, nu), "agent": (nx, nu)}; the cost weights' diagonals must match them."""
-    d, b, model = problem["dim"], problem["num_agents"], problem["cable_model"]
-    per_cable = d if model == "force" else 1
-    if problem["agent"] == "quadrotor":
-        agent = (13, 4 + per_cable)
-    else:
-        agent = (2 * d, d + per_cable)
-    return {"load": (2 * d, b * per_cable), "agent": agent}
+    return {name: (body.nx, body.nu) for name, body in body_models(problem).items()}
+
+
+def _error_width(problem, body: Body) -> int:
+    """Width of a body's state error, the diagonal of its Q and Qf (one less than nx with the
+    quaternion attitude error of a quadrotor agent; a point mass has no attitude)."""
+    qs = BodyProblem(body, problem["integrator"], problem["attitude_error"]).quaternion_start
+    return error_dim(body.nx, qs)
 
 
 def _formation_offsets(d, b, radius, height, azimuth_offset):
@@ -583,10 +649,10 @@ def _check_consistency(source, c):
         )
 
     # cost weights: a scalar, or a diagonal with one entry per state (error) / control
-    sizes = body_sizes(p)
+    models = body_models(p)
     for sec, weights in (("load", lo), ("agent", ag)):
-        nx, nu = sizes[sec]
-        ne = nx - 1 if (sec == "agent" and p["attitude_error"]) else nx
+        nx, nu = models[sec].nx, models[sec].nu
+        ne = _error_width(p, models[sec])
         what = f"{p['agent']} agent" if sec == "agent" else "load"
         for key, n, unit in (("Q", ne, "state"), ("Qf", ne, "state"), ("R", nu, "control")):
             w = weights[key]
@@ -766,10 +832,46 @@ def builtin_path(name: str = DEFAULT_CONFIG):
     return resources.files("jaxadmm.app") / "data" / f"{name}.toml"
 
 
-def load_config(path=None, overrides=None) -> Config:
+def read_overlay(overlay, index: int = 1) -> tuple[dict, str]:
+    """Read and check an overlay: a partial config, as a TOML file path or a dict of sections.
+
+    -> (raw sections, source). Every section and key must be in `SCHEMA` and every value
+    valid for its field on its own (the checks between fields run on the layered config);
+    a problem raises ConfigError "OVERLAY: section.key: reason", OVERLAY the file (or
+    "<overlay INDEX>" for a dict). A None value in a dict resets the key to its default.
+    """
+    if isinstance(overlay, Mapping):
+        source, raw = f"<overlay {index}>", copy.deepcopy(dict(overlay))
+        raw = {k: dict(v) if isinstance(v, Mapping) else v for k, v in raw.items()}
+    elif isinstance(overlay, (str, os.PathLike)):
+        source = str(overlay)
+        raw = _read_toml(pathlib.Path(overlay), source)
+    else:
+        raise ConfigError(
+            _one_line(f"overlay {_show(overlay)}: expected a TOML file path or a dict of sections")
+        )
+    _check_sections(source, raw)
+    for section, given in raw.items():
+        _check_keys(source, section, given)
+        for key, value in given.items():
+            if value is not None:
+                _coerce(source, f"{section}.{key}", value, SCHEMA[section][key])
+    return raw, source
+
+
+def _set(raw: dict, source: str, section: str, key: str, value):
+    if not isinstance(raw.setdefault(section, {}), dict):
+        _fail(source, f"[{section}]", "must be a table of keys")
+    raw[section][key] = value
+
+
+def load_config(path=None, overrides=None, overlays=()) -> Config:
     """Read and validate a config. path None: the built-in default (3 quadrotors, R19 C).
 
-    overrides: iterable of 'section.key=value' strings, or a dict {(section, key): value}.
+    overlays: partial configs applied in order after the config file (a later one wins): TOML
+    file paths (configs/overlays/*.toml) or dicts of sections, each checked as `read_overlay`
+    says; recorded in `Config.overlays`. overrides, applied last: iterable of
+    'section.key=value' strings (the CLI's --set), or a dict {(section, key): value}.
     Raises ConfigError (a ValueError) with one line "FILE: section.key: reason"; nothing is
     compiled or written before the whole config is valid.
     """
@@ -780,6 +882,15 @@ def load_config(path=None, overrides=None) -> Config:
         p = pathlib.Path(path)
         source, name = str(path), p.stem
     raw = _read_toml(p, source)
+    if isinstance(overlays, (str, os.PathLike, Mapping)):
+        overlays = [overlays]
+    applied = []
+    for i, overlay in enumerate(overlays or (), start=1):
+        layer, layer_source = read_overlay(overlay, i)
+        for section, given in layer.items():
+            for key, value in given.items():
+                _set(raw, source, section, key, value)
+        applied.append(layer_source)
     if isinstance(overrides, str):
         overrides = [overrides]
     if isinstance(overrides, dict):
@@ -794,7 +905,5 @@ def load_config(path=None, overrides=None) -> Config:
             for sec, key, v in (parse_override(t, source) for t in (overrides or []))
         ]
     for (section, key), value in items:
-        if not isinstance(raw.setdefault(section, {}), dict):
-            _fail(source, f"[{section}]", "must be a table of keys")
-        raw[section][key] = value
-    return from_dict(raw, source, name)
+        _set(raw, source, section, key, value)
+    return from_dict(raw, source, name, applied)

@@ -1,5 +1,11 @@
-"""Figures of a solve: trajectories (top xy and side xz views, R19 Figs. 2/4/6) and the
-maximum constraint violation per outer iteration on a log axis (R19 Figs. 3/5/7)."""
+"""Figures: of a solve, the trajectories (top xy and side xz views, R19 Figs. 2/4/6) and the
+maximum constraint violation per outer iteration on a log axis (R19 Figs. 3/5/7); of a batch,
+the success against each sampled parameter and the histogram of outer iterations.
+
+Every figure is rendered to PNG bytes and handed to `write(path, data)`: `results` passes its
+atomic writer (`results.write_bytes`); without one the file is written directly. This module
+imports no other jaxadmm module.
+"""
 
 from __future__ import annotations
 
@@ -12,14 +18,21 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxadmm.app.results import atomic_write_bytes  # noqa: E402
+
+def _write_file(path: pathlib.Path, data: bytes) -> None:
+    path.write_bytes(data)
 
 
-def _save(fig, path):
+def png_bytes(fig, dpi: int = 110) -> bytes:
+    """The figure as PNG bytes (tight bounding box); closes it."""
     buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
     plt.close(fig)
-    atomic_write_bytes(pathlib.Path(path), lambda f: f.write(buf.getvalue()))
+    return buf.getvalue()
+
+
+def _save(fig, path, write=None, dpi: int = 110):
+    (write or _write_file)(pathlib.Path(path), png_bytes(fig, dpi))
 
 
 def _obstacles(ax, config, view):
@@ -39,7 +52,7 @@ def _obstacles(ax, config, view):
             ax.axhline(z, color="0.4", lw=0.8, ls="-.")
 
 
-def trajectories_figure(solution, path):
+def trajectories_figure(solution, path, write=None):
     """Top (x-y) and side (x-z) views of start, goal, obstacles and every body's path."""
     d = solution.load_states.shape[1] // 2
     views = (
@@ -68,10 +81,10 @@ def trajectories_figure(solution, path):
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7, ncol=3, loc="best")
-    _save(fig, path)
+    _save(fig, path, write)
 
 
-def violation_figure(solutions, path, title="max constraint violation"):
+def violation_figure(solutions, path, title="max constraint violation", write=None):
     """max |c| per outer iteration, log scale, one curve per solution."""
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for s in solutions:
@@ -82,11 +95,69 @@ def violation_figure(solutions, path, title="max constraint violation"):
     ax.set_title(title)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    _save(fig, path)
+    _save(fig, path, write)
 
 
-def save_figures(solutions, directory):
+def save_figures(solutions, directory, write=None):
     """trajectories.png (of the first solution) and violation.png (all of them)."""
     directory = pathlib.Path(directory)
-    trajectories_figure(solutions[0], directory / "trajectories.png")
-    violation_figure(solutions, directory / "violation.png")
+    trajectories_figure(solutions[0], directory / "trajectories.png", write)
+    violation_figure(solutions, directory / "violation.png", write=write)
+
+
+# --- batches ---------------------------------------------------------------------------------
+
+
+def batch_success_figure(result, path, write=None):
+    """Success (0/1, jittered) against each scalar sampled parameter, with the success rate
+    in 8 bins of its range. result: a `batch.BatchResult`."""
+    ok = np.array([s.converged for s in result.solutions], float)
+    params = [(k, v) for k, v in result.samples.items() if np.ndim(v) == 1]
+    cols = 3
+    rows = max(1, -(-len(params) // cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.8 * rows), squeeze=False)
+    jitter = np.random.default_rng(0).uniform(-0.05, 0.05, ok.size)
+    for ax, (key, v) in zip(axes.ravel(), params):
+        ax.plot(v, ok + jitter, ".", ms=4, alpha=0.5, color="tab:gray")
+        lo, hi = float(np.min(v)), float(np.max(v))
+        if hi > lo:
+            edges = np.linspace(lo, hi, 9)
+            which = np.clip(np.digitize(v, edges) - 1, 0, 7)
+            centers, rates = [], []
+            for b in range(8):
+                m = which == b
+                if m.any():
+                    centers.append(0.5 * (edges[b] + edges[b + 1]))
+                    rates.append(ok[m].mean())
+            ax.plot(centers, rates, "-o", color="tab:blue", ms=4, label="success rate")
+        else:
+            ax.plot([lo], [ok.mean()], "o", color="tab:blue", label="success rate (fixed)")
+        ax.set_ylim(-0.1, 1.1)
+        ax.set_xlabel(key)
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(params) :]:
+        ax.axis("off")
+    axes[0, 0].set_ylabel("converged")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{result.config.name}: {result.num_converged}/{result.num_problems} converged")
+    _save(fig, path, write, dpi=100)
+
+
+def batch_iterations_figure(result, path, write=None):
+    """Histogram of the outer iterations, converged and not converged problems stacked."""
+    ok = np.array([s.converged for s in result.solutions], float)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    its = np.array([s.outer_iterations for s in result.solutions])
+    bins = np.arange(0, its.max() + 2) - 0.5 if its.max() < 60 else 30
+    ax.hist(
+        [its[ok == 1], its[ok == 0]],
+        bins=bins,
+        stacked=True,
+        label=["converged", "not converged"],
+        color=["tab:green", "tab:red"],
+    )
+    ax.set_xlabel("outer iterations")
+    ax.set_ylabel("problems")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _save(fig, path, write, dpi=100)

@@ -1,4 +1,5 @@
-"""Result files: `result.npz`, `summary.json` and figures, written atomically.
+"""Result files: `result.npz`, `summary.json` and figures, written atomically; the one
+definition of their format (file names, arrays, summary keys), which the viewer reads through.
 
 Format (other tools read it): see README "Result files". Every file is first written to a
 temporary name in the same directory (`.NAME.XXXX.tmp`, hidden) and then renamed over the final
@@ -7,6 +8,8 @@ a broken one. summary.json is written last and marks a complete run: overwriting
 first removes the old summary.json, so an interrupted overwrite never pairs an old summary with
 a new result.npz. summary.json is strict JSON: a non-finite number (a failed solve's cost, say)
 is written as null.
+
+The module needs only NumPy at import time (the viewer and tools read files without JAX).
 """
 
 from __future__ import annotations
@@ -21,16 +24,46 @@ import zipfile
 import numpy as np
 from numpy.lib.npyio import NpzFile
 
-RESULT_FILES = ("result.npz", "summary.json")
-REQUIRED_ARRAYS = (
-    "t",
-    "load_states",
-    "load_controls",
-    "agent_states",
-    "agent_controls",
-    "violation_history",
-    "cost_history",
+# --- the format ----------------------------------------------------------------------------
+
+RESULT_NPZ = "result.npz"
+SUMMARY_JSON = "summary.json"
+RESULT_FILES = (RESULT_NPZ, SUMMARY_JSON)
+BATCH_NPZ = "batch.npz"
+BATCH_SUMMARY_JSON = "batch_summary.json"
+BATCH_FILES = (BATCH_NPZ, BATCH_SUMMARY_JSON)
+BATCH_FIGURES = ("batch_success.png", "batch_iterations.png")
+
+# result.npz: the arrays every run has, with their number of dimensions
+ARRAY_NDIMS = {
+    "t": 1,
+    "load_states": 2,
+    "load_controls": 2,
+    "agent_states": 3,
+    "agent_controls": 3,
+    "violation_history": 1,
+    "cost_history": 1,
+}
+REQUIRED_ARRAYS = tuple(ARRAY_NDIMS)
+# arrays a run may have (tensions: written by other tools; the viewer draws them)
+OPTIONAL_ARRAYS = ("iterate_load_states", "iterate_agent_states", "tensions")
+# the optional per-outer-iteration histories, stored as f"{key}_history"
+HISTORY_KEYS = (
+    "penalty",
+    "primal_residual",
+    "dual_residual",
+    "cable_length_error",
+    "agent_motion",
 )
+
+# summary.json: required top-level fields, fields of its "model" object, and obstacles
+REQUIRED_SUMMARY_KEYS = ("status", "model")
+REQUIRED_MODEL_KEYS = ("dim", "agent", "num_agents")
+AGENT_KINDS = ("quadrotor", "double_integrator")
+OBSTACLE_FIELDS = {
+    "vertical_cylinder": ("x", "y", "radius"),
+    "horizontal_cylinder": ("x", "z", "radius"),
+}
 
 
 class OutputExistsError(FileExistsError):
@@ -120,8 +153,16 @@ def write_npz(path, arrays: dict) -> None:
     atomic_write_bytes(path, lambda f: np.savez(f, **arrays))
 
 
+def write_bytes(path, data: bytes) -> None:
+    """Write data to path atomically (`atomic_write_bytes`): the writer `plots` is given."""
+    atomic_write_bytes(path, lambda f: f.write(data))
+
+
+# --- what a solution's files hold ------------------------------------------------------------
+
+
 def result_arrays(solution) -> dict:
-    """The arrays of result.npz from a `solver.Solution`."""
+    """The arrays of result.npz from a `Solution`."""
     h = solution.history
     arrays = {
         "t": solution.t,
@@ -132,12 +173,93 @@ def result_arrays(solution) -> dict:
         "violation_history": h["max_violation"],
         "cost_history": h["cost"],
     }
-    for key in ("penalty", "primal_residual", "dual_residual", "cable_length_error"):
+    for key in HISTORY_KEYS:
         if key in h:
             arrays[f"{key}_history"] = h[key]
     if solution.iterates is not None:
         arrays["iterate_load_states"], arrays["iterate_agent_states"] = solution.iterates
     return arrays
+
+
+def summary(solution) -> dict:
+    """The summary.json object of a `Solution`, built from its fields and its config.
+
+    An object without a config (a stand-in for a Solution) gives its own `summary()`.
+    """
+    config = getattr(solution, "config", None)
+    if config is None:
+        return solution.summary()
+    d = solution.load_states.shape[1] // 2
+    return {
+        "status": solution.status,
+        "converged": solution.converged,
+        "method": solution.method,
+        "outer_iterations": solution.outer_iterations,
+        "solve_time_s": solution.solve_time_s,
+        "compile_time_s": solution.compile_time_s,
+        "cost": solution.cost,
+        "max_violation": solution.max_violation,
+        "max_cable_length_error_m": solution.max_cable_length_error_m,
+        "load_start": solution.load_states[0, :d].tolist(),
+        "load_goal": config.load_goal(start=solution.load_states[0, :d]).tolist(),
+        "model": model_summary(config),
+        "config": config.name,
+        "overlays": list(config.overlays),
+        "obstacles": obstacle_summary(config),
+        "limits": {k: v for k, v in config.limits.items() if v is not None and v is not False},
+    }
+
+
+def model_summary(config) -> dict:
+    """The `model` block of summary.json."""
+    from jaxadmm.app import build  # JAX: imported only when a summary is built
+
+    p, ag = config.problem, config.agent
+    b = p["num_agents"]
+    lengths = build.cable_lengths(config).tolist()
+    compat = p["report_compat"]
+    mask = build.load_cable_mask(config).tolist()
+    return {
+        "dim": p["dim"],
+        "agent": p["agent"],
+        "num_agents": b,
+        "cable_model": p["cable_model"],
+        "integrator": p["integrator"],
+        "dt": config.dt,
+        "N": p["knots"],
+        "agent_mass": ag["mass"],
+        "load_mass": config.load["mass"],
+        "cable_length": lengths,
+        "inertia": list(ag["inertia"]),
+        "arm_length": ag["arm_length"],
+        "km": ag["km"],
+        "report_compat": compat,
+        "load_gravity": build.load_has_gravity(config),
+        "load_cable_mask": mask,
+        "quat_mode": "rotation",
+    }
+
+
+def obstacle_summary(config) -> list:
+    """The `obstacles` list of summary.json (the viewer draws them): cylinders with their own
+    radius and the clearance each kind of body keeps."""
+    ob = config.obstacles
+    extra = {
+        "agent_clearance": config.clearance("agent"),
+        "load_clearance": config.clearance("load"),
+    }
+    out = [
+        dict(kind="vertical_cylinder", x=x, y=y, radius=r, **extra)
+        for x, y, r in ob["vertical"] or []
+    ]
+    out += [
+        dict(kind="horizontal_cylinder", x=x, z=z, radius=r, **extra)
+        for x, z, r in ob["horizontal"] or []
+    ]
+    return out
+
+
+# --- writing ---------------------------------------------------------------------------------
 
 
 def check_writable(directory, force: bool = False) -> pathlib.Path:
@@ -177,16 +299,16 @@ def save(solution, directory, force: bool = False, figures: bool = True) -> path
     """
     directory = check_writable(directory, force)
     directory.mkdir(parents=True, exist_ok=True)
-    npz, js = directory / "result.npz", directory / "summary.json"
-    arrays, summary = result_arrays(solution), solution.summary()
+    npz, js = directory / RESULT_NPZ, directory / SUMMARY_JSON
+    arrays, content = result_arrays(solution), summary(solution)
     staged = []
     try:
         staged.append(_stage(npz, lambda f: np.savez(f, **arrays)))
-        staged.append(_stage(js, lambda f: f.write(_json_bytes(summary))))
+        staged.append(_stage(js, lambda f: f.write(_json_bytes(content))))
         if figures:
-            from jaxadmm.app import plots
+            from jaxadmm.app import plots  # matplotlib: only when figures are asked for
 
-            plots.save_figures([solution], directory)
+            plots.save_figures([solution], directory, write_bytes)
         js.unlink(missing_ok=True)
         _commit(staged[0], npz)
         _commit(staged[1], js)  # last: marks a complete run
@@ -195,6 +317,34 @@ def save(solution, directory, force: bool = False, figures: bool = True) -> path
             tmp.unlink(missing_ok=True)
     _fsync_dir(directory)
     return directory
+
+
+# --- reading ---------------------------------------------------------------------------------
+
+
+class SingleArrayError(ValueError):
+    """An .npy array (one array, not an .npz archive) saved under an archive's name."""
+
+
+def read_npz(path) -> dict:
+    """Every array of the .npz archive at path, never unpickling anything
+    (np.load(..., allow_pickle=False)).
+
+    Raises SingleArrayError for a single .npy array, and what np.load raises for anything else
+    it cannot read (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError): the callers
+    word the message.
+    """
+    z = np.load(path, allow_pickle=False)
+    if not isinstance(z, NpzFile):  # an .npy array saved under the name
+        raise SingleArrayError(f"{path}: a single array, not an .npz archive")
+    with z:
+        return {k: z[k] for k in z.files}
+
+
+def read_json(path):
+    """The JSON value in the file at path (UTF-8). Raises OSError, UnicodeDecodeError or
+    json.JSONDecodeError."""
+    return json.loads(pathlib.Path(path).read_bytes().decode("utf-8"))
 
 
 def load_result(directory) -> tuple[dict, dict]:
@@ -206,7 +356,7 @@ def load_result(directory) -> tuple[dict, dict]:
     directory = pathlib.Path(directory)
     if not directory.is_dir():
         raise ResultFileError(f"{directory}: not a run directory (missing)")
-    npz, js = directory / "result.npz", directory / "summary.json"
+    npz, js = directory / RESULT_NPZ, directory / SUMMARY_JSON
     for f in (npz, js):
         if not f.is_file():
             raise ResultFileError(f"{f}: missing (an incomplete or foreign run directory?)")
@@ -221,20 +371,16 @@ def load_result(directory) -> tuple[dict, dict]:
         what = "empty" if not magic else "not a zip archive"
         raise ResultFileError(f"{npz}: not a readable result file ({what})")
     try:
-        z = np.load(npz, allow_pickle=False)
-        if not isinstance(z, NpzFile):  # an .npy array saved under the name
-            raise ResultFileError(f"{npz}: not a result file (a single array, not an .npz)")
-        with z:
-            arrays = {k: z[k] for k in z.files}
-    except ResultFileError:
-        raise
+        arrays = read_npz(npz)
+    except SingleArrayError:
+        raise ResultFileError(f"{npz}: not a result file (a single array, not an .npz)") from None
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
         reason = " ".join(str(e).split()) or type(e).__name__
         raise ResultFileError(
             f"{npz}: not a readable result file ({type(e).__name__}: {reason[:200]})"
         ) from None
     try:
-        summary = json.loads(js.read_bytes().decode("utf-8"))
+        content = read_json(js)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ResultFileError(f"{js}: not valid JSON ({' '.join(str(e).split())})") from None
     except OSError as e:
@@ -245,18 +391,9 @@ def load_result(directory) -> tuple[dict, dict]:
     for k in REQUIRED_ARRAYS:
         if not np.issubdtype(arrays[k].dtype, np.number):
             raise ResultFileError(f"{npz}: array {k} is not numeric ({arrays[k].dtype})")
-    if not isinstance(summary, dict) or "model" not in summary or "status" not in summary:
+    if not isinstance(content, dict) or any(k not in content for k in REQUIRED_SUMMARY_KEYS):
         raise ResultFileError(f"{js}: not a jaxadmm summary (no status/model)")
-    ndims = {
-        "t": 1,
-        "load_states": 2,
-        "load_controls": 2,
-        "agent_states": 3,
-        "agent_controls": 3,
-        "violation_history": 1,
-        "cost_history": 1,
-    }
-    for k, nd in ndims.items():
+    for k, nd in ARRAY_NDIMS.items():
         if arrays[k].ndim != nd:
             raise ResultFileError(
                 f"{npz}: array {k} has {arrays[k].ndim} dimensions, expected {nd}"
@@ -270,4 +407,4 @@ def load_result(directory) -> tuple[dict, dict]:
         or arrays["agent_controls"].shape[0] != arrays["agent_states"].shape[0]
     ):
         raise ResultFileError(f"{npz}: state/control arrays disagree with t ({N} knots)")
-    return arrays, summary
+    return arrays, content

@@ -1,20 +1,23 @@
 """The user-facing solve: config -> team problem -> ADMM or joint solve -> `Solution`.
 
 `solve(config, method)` builds the team, compiles the solver ahead of time (timed apart from
-the solve; JAX's persistent compilation cache makes a repeat of the same shapes skip it), runs
-it once and returns NumPy arrays, histories, the status and the timings.
+the solve; with the CLI's caches on, `cache.compiled` takes the traced program of a shape seen
+before from disk and XLA's persistent cache its executable), runs it once and returns NumPy
+arrays, histories, the status and the timings.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import numpy as np
 
-from jaxadmm.app import build
+from jaxadmm.app import build, cache
 from jaxadmm.app.config import METHODS, Config, ConfigError, from_dict
 from jaxadmm.core import auglag, ilqr
 from jaxadmm.core.status import Status
@@ -27,8 +30,10 @@ class Solution:
     """The outcome of one solve (NumPy arrays; shapes as in the result-file format).
 
     t: (N,), load_states: (N, 2d), load_controls: (N-1, nuL), agent_states: (b, N, nx),
-    agent_controls: (b, N-1, nu); histories: dict of (K,) arrays per outer iteration
-    (max_violation, cost, penalty, primal_residual, dual_residual, cable_length_error);
+    agent_controls: (b, N-1, nu); history: dict of (K,) arrays per outer iteration (round)
+    with max_violation and cost always; ADMM adds penalty, primal_residual, dual_residual,
+    cable_length_error, inner_iterations (`admm.History`), the rounds primal_residual,
+    agent_motion, cable_length_error, inner_iterations (`rounds.History`);
     iterates: optional (iterate_load_states (K, N, 2d), iterate_agent_states (K, b, N, nx)).
     """
 
@@ -52,88 +57,15 @@ class Solution:
     iterates: Any = None
 
     def summary(self) -> dict:
-        """The summary.json fields."""
-        return {
-            "status": self.status,
-            "converged": self.converged,
-            "method": self.method,
-            "outer_iterations": self.outer_iterations,
-            "solve_time_s": self.solve_time_s,
-            "compile_time_s": self.compile_time_s,
-            "cost": self.cost,
-            "max_violation": self.max_violation,
-            "max_cable_length_error_m": self.max_cable_length_error_m,
-            "load_start": self.load_states[0, : self.load_states.shape[1] // 2].tolist(),
-            "load_goal": self.config_goal(),
-            "model": model_summary(self.config),
-            "config": self.config.name,
-            "obstacles": obstacle_summary(self.config),
-            "limits": {
-                k: v for k, v in self.config.limits.items() if v is not None and v is not False
-            },
-        }
+        """The summary.json fields (`results.summary`)."""
+        from jaxadmm.app import results
 
-    def config_goal(self):
-        team_goal = self.config.formation["load_goal"]
-        if team_goal is None:
-            d = self.load_states.shape[1] // 2
-            return (self.load_states[0, :d] + np.eye(d)[0] * 10.0).tolist()
-        return list(team_goal)
+        return results.summary(self)
 
-
-def model_summary(config: Config) -> dict:
-    """The `model` block of summary.json."""
-    p, fm, ag = config.problem, config.formation, config.agent
-    b = p["num_agents"]
-    if fm["cable_length"] is None:
-        offsets = tm.formation_offsets(
-            p["dim"], b, fm["radius"], fm["height"], fm["azimuth_offset"]
-        )
-        lengths = np.linalg.norm(offsets, axis=1).tolist()
-    else:
-        lengths = np.broadcast_to(np.array(fm["cable_length"], float), (b,)).tolist()
-    compat = p["report_compat"]
-    mask = [1.0] * b
-    if compat and p["agent"] == "double_integrator" and p["dim"] == 3 and b >= 3:
-        mask[2] = 0.0
-    return {
-        "dim": p["dim"],
-        "agent": p["agent"],
-        "num_agents": b,
-        "cable_model": p["cable_model"],
-        "integrator": p["integrator"],
-        "dt": config.dt,
-        "N": p["knots"],
-        "agent_mass": ag["mass"],
-        "load_mass": config.load["mass"],
-        "cable_length": lengths,
-        "inertia": list(ag["inertia"]),
-        "arm_length": ag["arm_length"],
-        "km": ag["km"],
-        "report_compat": compat,
-        "load_gravity": not (compat and p["agent"] == "quadrotor"),
-        "load_cable_mask": mask,
-        "quat_mode": "rotation",
-    }
-
-
-def obstacle_summary(config: Config) -> list:
-    """The `obstacles` list of summary.json (the viewer draws them): cylinders with their own
-    radius and the clearance each kind of body keeps."""
-    ob = config.obstacles
-    extra = {
-        "agent_clearance": config.clearance("agent"),
-        "load_clearance": config.clearance("load"),
-    }
-    out = [
-        dict(kind="vertical_cylinder", x=x, y=y, radius=r, **extra)
-        for x, y, r in ob["vertical"] or []
-    ]
-    out += [
-        dict(kind="horizontal_cylinder", x=x, z=z, radius=r, **extra)
-        for x, z, r in ob["horizontal"] or []
-    ]
-    return out
+    def config_goal(self) -> list:
+        """The load's goal position: `Config.load_goal` from the load's initial position."""
+        d = self.load_states.shape[1] // 2
+        return self.config.load_goal(start=self.load_states[0, :d]).tolist()
 
 
 def admm_settings(config: Config) -> admm.Settings:
@@ -169,7 +101,9 @@ def presolve_mode(config: Config) -> str:
     return s["presolve_cost"] if s["presolve"] else "none"
 
 
-def admm_static(config: Config, method: str, progress: bool = False) -> dict:
+def admm_static(config: Config, method: str, progress: Callable | None = None) -> dict:
+    """The static (compile-time) arguments of `admm.solve` for `config` and `method`;
+    progress: None or the host callback of `admm.step`."""
     s = config.solver
     return dict(
         order="load_first" if method == "admm" else "agents_first",
@@ -182,10 +116,14 @@ def admm_static(config: Config, method: str, progress: bool = False) -> dict:
     )
 
 
-def _timed_compile(fn, *args, **static):
-    t0 = time.perf_counter()
-    compiled = fn.lower(*args, **static).compile()
-    return compiled, time.perf_counter() - t0
+def _timed_compile(name, fn, static_positional, args, static, serializable=True):
+    """Compile fn(*static_positional, *args, **static) through `cache.compiled` (the traced
+    program comes from the exported cache when the CLI's caches are on). -> (compiled, seconds
+    of tracing, lowering and compiling)."""
+    bound = functools.partial(fn, *static_positional)
+    key = f"{name}|{static_positional!r}"
+    c = cache.compiled(key, bound, args, static, serializable=serializable)
+    return c, c.trace_s + c.compile_s
 
 
 def _timed_run(compiled, *args):
@@ -194,14 +132,17 @@ def _timed_run(compiled, *args):
     return out, time.perf_counter() - t0
 
 
-def solve(config: Config, method: str | None = None, progress: bool = False) -> Solution:
+def solve(config: Config, method: str | None = None, progress: Callable | None = None) -> Solution:
     """Solve the team problem of `config` with `method` (default config.solver.method), in
     the precision of problem.dtype (`build.precision`).
 
-    progress: call the hook registered with `admm.set_progress_hook` after every ADMM outer
-    iteration (compiled in only when asked, so a plain solve is not slowed).
+    progress: None, or fn(iteration, max_violation, dual_residual, cost, penalty, XL, XA)
+    called on the host after every ADMM outer iteration (methods admm and admm-parallel; a
+    host callback compiled in only when given, so a plain solve is not slowed; the solver is
+    compiled for that function).
     """
-    config = from_dict(config.to_dict(), config.source, config.name)  # re-check: ConfigError
+    # re-check: ConfigError
+    config = from_dict(config.to_dict(), config.source, config.name, config.overlays)
     method = method or config.solver["method"]
     if method not in METHODS:
         raise ConfigError(
@@ -211,7 +152,7 @@ def solve(config: Config, method: str | None = None, progress: bool = False) -> 
         return _solve(config, method, progress)
 
 
-def _solve(config: Config, method: str, progress: bool) -> Solution:
+def _solve(config: Config, method: str, progress: Callable | None) -> Solution:
     team, data, guess = build.from_config(config)
     if method == "rounds":
         s = config.solver
@@ -223,15 +164,20 @@ def _solve(config: Config, method: str, progress: bool) -> Solution:
         )
         tol = np.asarray(s["constraint_tolerance"], data.x0_load.dtype)
         compiled, t_compile = _timed_compile(
-            rounds.solve, team, data, guess.UL, guess.UA, settings, tol, **static
+            "rounds.solve", rounds.solve, (team,), (data, guess.UL, guess.UA, settings, tol), static
         )
         sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings, tol)
-        return admm_solution(config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile)
+        return rounds_solution(config, jax.tree.map(np.asarray, sol), t_solve, t_compile)
     if method != "joint":
         settings = admm_settings(config)
         static = admm_static(config, method, progress)
         compiled, t_compile = _timed_compile(
-            admm.solve, team, data, guess.UL, guess.UA, settings, **static
+            "admm.solve",
+            admm.solve,
+            (team,),
+            (data, guess.UL, guess.UA, settings),
+            static,
+            serializable=progress is None,
         )
         sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
         return admm_solution(config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile)
@@ -242,7 +188,7 @@ def _solve(config: Config, method: str, progress: bool) -> Solution:
     )
     settings = joint_settings(config)
     compiled, t_compile = _timed_compile(
-        joint.solve, team, data, guess.UL, guess.UA, settings, **static
+        "joint.solve", joint.solve, (team,), (data, guess.UL, guess.UA, settings), static
     )
     (sol, XL, UL, XA, UA), t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
     outer = int(sol.outer_iterations)
@@ -272,6 +218,19 @@ def admm_solution(
     iterates = None
     if sol.iterates is not None:
         iterates = (np.asarray(sol.iterates[0][:K]), np.asarray(sol.iterates[1][:K]))
+    return _team_solution(config, method, sol, K, t_solve, t_compile, iterates)
+
+
+def rounds_solution(
+    config: Config, sol: rounds.Solution, t_solve: float, t_compile: float
+) -> Solution:
+    """A `Solution` (method "rounds") from a `rounds.Solution`."""
+    return _team_solution(config, "rounds", sol, int(sol.rounds), t_solve, t_compile)
+
+
+def _team_solution(config, method, sol, K, t_solve, t_compile, iterates=None) -> Solution:
+    """A `Solution` from a team solver's solution (fields XL, UL, XA, UA, status, cost,
+    max_violation, cable_length_error and a NamedTuple history) after K iterations."""
     history = {k: np.asarray(v)[:K] for k, v in sol.history._asdict().items()}
     return _solution(
         config,

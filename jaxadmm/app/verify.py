@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxadmm.app.config import body_models
+
 
 def _clearance(ob, radius):
     return ob["inflation_scale"] * radius + ob["inflation_margin"]
@@ -35,7 +37,7 @@ def check_limits(solution, tolerance: float = 1e-3) -> dict:
     XA, UA = solution.agent_states, solution.agent_controls
     d = p["dim"]
     PL, PA = XL[1:, :d], XA[:, 1:, :d]
-    n_act = 4 if p["agent"] == "quadrotor" else d
+    n_act = body_models(p)["agent"].n_act
     items = {}
     if lim["thrust_max"] is not None:
         items["thrust_max"] = max(float(np.max(UA[..., :n_act] - lim["thrust_max"])), 0.0)

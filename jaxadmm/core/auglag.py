@@ -10,7 +10,7 @@ A constrained problem is an iLQR problem (see `ilqr.py`) that also has
 `constraints.py` to its residuals; the outer loop solves it by iLQR (warm-started, at most
 `inner_max_iterations` passes), then updates λ ← λ + μc (λ ≥ 0 for h) and μ ← min(φμ, μ_max),
 until max violation ≤ constraint_tolerance with a converged inner solve, or the outer cap.
-The whole solve is one jit-compiled `lax.while_loop`.
+The whole solve is one jit-compiled `lax.while_loop` (`loop.iterate`).
 """
 
 from __future__ import annotations
@@ -21,10 +21,9 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
 from jaxadmm.core import constraints as cons
-from jaxadmm.core import ilqr
+from jaxadmm.core import ilqr, loop
 from jaxadmm.core.status import Status
 
 
@@ -94,7 +93,10 @@ class Solution(NamedTuple):
     cost_history: jax.Array
 
 
-class _State(NamedTuple):
+class _Iterate(NamedTuple):
+    """The outer iterate: X: (N, nx), U: (N-1, nu), K: (N-1, nu, nx) the last inner gains,
+    lam, mu: multipliers and penalties, violation: () max violation, cost: () base cost."""
+
     X: jax.Array
     U: jax.Array
     K: jax.Array
@@ -102,16 +104,48 @@ class _State(NamedTuple):
     mu: cons.ConstraintValues
     violation: jax.Array
     cost: jax.Array
-    outer: jax.Array
-    inner: jax.Array
-    status: jax.Array
-    violation_history: jax.Array
-    cost_history: jax.Array
+
+
+class _Record(NamedTuple):
+    """One outer iteration's history row: violation, cost: (), inner_iterations: () int32."""
+
+    violation: jax.Array
+    cost: jax.Array
+    inner_iterations: jax.Array
 
 
 def base_cost(problem, data, X, U):
     """The objective of the base problem (its own cost, no AL terms)."""
     return ilqr.objective(problem, data, X, U)
+
+
+def _step(problem, data, x0, settings: Settings, inner_max_iterations: int, s: _Iterate, i):
+    """One outer iteration: the inner iLQR solve at fixed (λ, μ), then the multiplier and
+    penalty updates. Converged: max violation ≤ tolerance after a converged inner solve;
+    non-finite: the base cost, the violation or the inner solve."""
+    inner = ilqr.solve(
+        Augmented(problem),
+        ALData(data, s.lam, s.mu),
+        x0,
+        s.U,
+        settings.inner,
+        max_iterations=inner_max_iterations,
+    )
+    c = cons.evaluate(problem, data, inner.X, inner.U)
+    violation = cons.max_violation(c)
+    cost = base_cost(problem, data, inner.X, inner.U)
+    lam = cons.update(s.lam, s.mu, c, settings.lambda_max)
+    mu = jax.tree.map(
+        lambda m: jnp.minimum(m * settings.penalty_scaling, settings.penalty_max), s.mu
+    )
+    finite = jnp.isfinite(cost) & jnp.isfinite(violation) & (inner.status != Status.NONFINITE)
+    done = (violation <= settings.constraint_tolerance) & (inner.status == Status.CONVERGED)
+    return loop.Step(
+        _Iterate(inner.X, inner.U, inner.K, lam, mu, violation, cost),
+        _Record(violation, cost, inner.iterations),
+        converged=done,
+        finite=finite,
+    )
 
 
 @functools.partial(
@@ -127,16 +161,18 @@ def solve(
     inner_max_iterations: int = 100,
     lam0: cons.ConstraintValues | None = None,
 ) -> Solution:
-    """Solve min J s.t. the problem's constraints from the warm start U0: (N-1, nu)."""
+    """Solve min J s.t. the problem's constraints from the warm start U0: (N-1, nu).
+
+    The outer iterations are `loop.iterate` over `_step`: a non-finite iteration stops the
+    solve (status NONFINITE) with the last finite iterate; the histories record every
+    iteration done, the non-finite one included."""
     X0 = ilqr.rollout(problem, data, x0, U0)
     c0 = cons.evaluate(problem, data, X0, U0)
     dtype = X0.dtype
     lam = cons.like(c0, 0.0) if lam0 is None else lam0
     mu = cons.like(c0, settings.penalty_initial)
     nu, nx = U0.shape[-1], x0.shape[-1]
-    hist = jnp.full((max_outer_iterations,), jnp.nan, dtype)
-    aug = Augmented(problem)
-    init = _State(
+    init = _Iterate(
         X0,
         U0,
         jnp.zeros((U0.shape[0], nu, nx), dtype),
@@ -144,66 +180,26 @@ def solve(
         mu,
         cons.max_violation(c0),
         base_cost(problem, data, X0, U0),
-        jnp.int32(0),
-        jnp.int32(0),
-        jnp.int32(Status.RUNNING),
-        hist,
-        hist,
     )
-
-    def cond(s):
-        return (s.status == Status.RUNNING) & (s.outer < max_outer_iterations)
-
-    def body(s):
-        inner = ilqr.solve(
-            aug,
-            ALData(data, s.lam, s.mu),
-            x0,
-            s.U,
-            settings.inner,
-            max_iterations=inner_max_iterations,
-        )
-        c = cons.evaluate(problem, data, inner.X, inner.U)
-        violation = cons.max_violation(c)
-        cost = base_cost(problem, data, inner.X, inner.U)
-        lam = cons.update(s.lam, s.mu, c, settings.lambda_max)
-        mu = jax.tree.map(
-            lambda m: jnp.minimum(m * settings.penalty_scaling, settings.penalty_max), s.mu
-        )
-        finite = jnp.isfinite(cost) & jnp.isfinite(violation)
-        done = (violation <= settings.constraint_tolerance) & (inner.status == Status.CONVERGED)
-        status = jnp.where(done, Status.CONVERGED, Status.RUNNING)
-        status = jnp.where(finite & (inner.status != Status.NONFINITE), status, Status.NONFINITE)
-        keep = status != Status.NONFINITE  # keep the last finite iterate
-        pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)
-        return _State(
-            X=pick(inner.X, s.X),
-            U=pick(inner.U, s.U),
-            K=pick(inner.K, s.K),
-            lam=pick(lam, s.lam),
-            mu=pick(mu, s.mu),
-            violation=jnp.where(keep, violation, s.violation),
-            cost=jnp.where(keep, cost, s.cost),
-            outer=s.outer + 1,
-            inner=s.inner + inner.iterations,
-            status=status.astype(jnp.int32),
-            violation_history=s.violation_history.at[s.outer].set(violation),
-            cost_history=s.cost_history.at[s.outer].set(cost),
-        )
-
-    s = lax.while_loop(cond, body, init)
-    status = jnp.where(s.status == Status.RUNNING, Status.MAX_ITERATIONS, s.status)
+    scalar = jax.ShapeDtypeStruct((), dtype)
+    out = loop.iterate(
+        functools.partial(_step, problem, data, x0, settings, inner_max_iterations),
+        init,
+        record=_Record(scalar, scalar, jax.ShapeDtypeStruct((), jnp.int32)),
+        max_iterations=max_outer_iterations,
+    )
+    s, h = out.state, out.history
     return Solution(
         s.X,
         s.U,
         s.K,
         s.cost,
         s.violation,
-        status.astype(jnp.int32),
-        s.outer,
-        s.inner,
+        out.status,
+        out.iteration,
+        jnp.sum(h.inner_iterations, dtype=jnp.int32),
         s.lam,
         s.mu,
-        s.violation_history,
-        s.cost_history,
+        h.violation,
+        h.cost,
     )

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxadmm.core import quaternion
 
@@ -38,23 +39,26 @@ class QuadraticCost(NamedTuple):
 
 
 def weight_matrix(w, n: int, dtype=None):
-    """A weight given as a scalar (× identity), a diagonal (n,) or a full matrix (n, n)."""
-    w = jnp.asarray(w, dtype=dtype)
+    """A weight given as a scalar (× identity), a diagonal (n,) or a full matrix (n, n).
+    -> (n, n) NumPy array (problem data is built on the host, without dispatching XLA ops)."""
+    w = np.asarray(w, dtype=None if dtype is None else np.dtype(dtype))
     if w.ndim == 0:
-        return w * jnp.eye(n, dtype=w.dtype)
+        return w * np.eye(n, dtype=w.dtype)
     if w.ndim == 1:
         if w.shape[0] != n:
             raise ValueError(f"weight diagonal has {w.shape[0]} entries, expected {n}")
-        return jnp.diag(w)
+        return np.diag(w)
     if w.shape != (n, n):
         raise ValueError(f"weight matrix has shape {w.shape}, expected {(n, n)}")
     return w
 
 
 def matrix_sqrt(W):
-    """S with SᵀS = W for a symmetric positive semidefinite W: (n, n)."""
-    lam, V = jnp.linalg.eigh(0.5 * (W + W.T))
-    return jnp.sqrt(jnp.clip(lam, 0.0))[:, None] * V.T
+    """S with SᵀS = W for a symmetric positive semidefinite W: (n, n) (NumPy)."""
+    W = np.asarray(W)
+    with np.errstate(over="ignore", invalid="ignore"):  # a non-finite weight stays non-finite
+        lam, V = np.linalg.eigh(0.5 * (W + W.T))
+    return (np.sqrt(np.clip(lam, 0.0, None))[:, None] * V.T).astype(W.dtype)
 
 
 def error_dim(nx: int, quaternion_start: int | None) -> int:
@@ -83,16 +87,17 @@ def quadratic_cost(
     u_ref = jnp.asarray(u_ref, dtype=dtype)
     ne = error_dim(x_ref.shape[-1], quaternion_start)
     nu = u_ref.shape[-1]
+    sqrt = lambda W, n: jnp.asarray(matrix_sqrt(weight_matrix(W, n, x_ref.dtype)))
     return QuadraticCost(
-        Q_sqrt=matrix_sqrt(weight_matrix(Q, ne, x_ref.dtype)),
-        R_sqrt=matrix_sqrt(weight_matrix(R, nu, x_ref.dtype)),
-        Qf_sqrt=matrix_sqrt(weight_matrix(Qf, ne, x_ref.dtype)),
+        Q_sqrt=sqrt(Q, ne),
+        R_sqrt=sqrt(R, nu),
+        Qf_sqrt=sqrt(Qf, ne),
         x_ref=x_ref,
         u_ref=u_ref,
         waypoint=None if waypoint is None else jnp.asarray(waypoint, dtype=x_ref.dtype),
         waypoint_sqrt_weight=None
         if waypoint is None
-        else jnp.sqrt(jnp.asarray(waypoint_weight, dtype=x_ref.dtype)),
+        else jnp.asarray(np.sqrt(np.asarray(waypoint_weight, dtype=np.dtype(x_ref.dtype)))),
     )
 
 

@@ -15,7 +15,8 @@ One iteration: linearise (autodiff, vmapped over knots), backward Riccati pass (
 reverse) with Quu + ρI, then a line search that rolls out all step sizes α at once (`vmap`)
 with u = ū + α d + K (x − x̄) and takes the lowest cost among those whose actual/expected
 decrease lies in [accept_low, accept_high]. ρ shrinks on success and grows on failure. The
-whole solve is one `lax.while_loop`; `jax.vmap(solve, ...)` solves many problems at once.
+whole solve is one `lax.while_loop` (`loop.iterate`); `jax.vmap(solve, ...)` solves many
+problems at once.
 
 Shapes: X: (N, nx), U: (N-1, nu), K: (N-1, nu, nx), d: (N-1, nu).
 """
@@ -29,6 +30,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from jaxadmm.core import loop
 from jaxadmm.core.status import Status
 
 
@@ -177,20 +179,21 @@ def closed_loop_rollout(problem, data, X, U, K, d, alpha):
     return jnp.concatenate([X[:1], Xs]), Us
 
 
-class _State(NamedTuple):
+class _Iterate(NamedTuple):
+    """The iLQR iterate: X: (N, nx), U: (N-1, nu), the last gains K: (N-1, nu, nx) and
+    d: (N-1, nu), cost: () J(X, U), rho: () the regularisation of the next pass."""
+
     X: jax.Array
     U: jax.Array
     K: jax.Array
     d: jax.Array
     cost: jax.Array
     rho: jax.Array
-    iteration: jax.Array
-    status: jax.Array
-    history: jax.Array
 
 
-def _iterate(problem, data, settings: Settings, s: _State) -> _State:
-    """One linearise / backward / line-search pass."""
+def _step(problem, data, settings: Settings, s: _Iterate, i) -> loop.Step:
+    """One linearise / backward / line-search pass. Converged: the expected decrease or the
+    accepted change of J is within the tolerance; failed: no step size passed at ρ_max."""
     lin = linearize(problem, data, s.X, s.U)
     K, d, dV, ok = backward_pass(lin, s.rho)
     alphas = jnp.asarray(settings.alphas, dtype=s.X.dtype)
@@ -221,22 +224,17 @@ def _iterate(problem, data, settings: Settings, s: _State) -> _State:
     rho = jnp.where(accepted, rho_down, rho_up)
     failed = ~accepted & ~stationary & (s.rho >= settings.rho_max)
 
-    status = jnp.where(stationary | small_change, Status.CONVERGED, Status.RUNNING)
-    status = jnp.where(failed, Status.LINE_SEARCH_FAILED, status)
     take = accepted & ~stationary
     pick = lambda new, old: jnp.where(take, new, old)
-    iteration = s.iteration + 1
-    return _State(
+    new = _Iterate(
         X=pick(Xs[best], s.X),
         U=pick(Us[best], s.U),
         K=K,
         d=d,
         cost=jnp.where(take, new_cost, s.cost),
         rho=rho,
-        iteration=iteration,
-        status=status.astype(jnp.int32),
-        history=s.history.at[s.iteration].set(jnp.where(take, new_cost, s.cost)),
     )
+    return loop.Step(new, new.cost, converged=stationary | small_change, failed=failed)
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "max_iterations"))
@@ -254,35 +252,31 @@ def solve(
     max_iterations (static) sizes the history; iteration_limit (an array, ≤ max_iterations)
     lowers the cap without recompiling.
 
-    Stops on convergence, on a failed line search at maximum regularisation, on a non-finite
-    rollout (status NONFINITE; the last finite iterate is kept) or after `max_iterations`.
+    Stops on convergence, on a failed line search at maximum regularisation, after
+    `max_iterations`, or at once on a non-finite initial rollout (status NONFINITE). A trial
+    rollout with a non-finite cost never passes the line search, so every iterate is finite.
+    The iterations are `loop.iterate` over `_step`.
     """
     X0 = rollout(problem, data, x0, U0)
     J0 = objective(problem, data, X0, U0)
     nu, nx = U0.shape[-1], x0.shape[-1]
     dtype = X0.dtype
-    finite = jnp.isfinite(J0) & jnp.all(jnp.isfinite(X0))
-    init = _State(
+    init = _Iterate(
         X=X0,
         U=U0,
         K=jnp.zeros((U0.shape[0], nu, nx), dtype),
         d=jnp.zeros_like(U0),
         cost=J0,
         rho=jnp.asarray(settings.rho_initial, dtype),
-        iteration=jnp.int32(0),
-        status=jnp.where(finite, Status.RUNNING, Status.NONFINITE).astype(jnp.int32),
-        history=jnp.full((max_iterations,), jnp.nan, dtype),
     )
-
-    limit = (
-        max_iterations if iteration_limit is None else jnp.minimum(iteration_limit, max_iterations)
+    out = loop.iterate(
+        functools.partial(_step, problem, data, settings),
+        init,
+        record=jax.ShapeDtypeStruct((), dtype),
+        max_iterations=max_iterations,
+        limit=iteration_limit,
+        finite=jnp.isfinite(J0) & jnp.all(jnp.isfinite(X0)),
+        failure=Status.LINE_SEARCH_FAILED,
     )
-
-    def cond(s):
-        return (s.status == Status.RUNNING) & (s.iteration < limit)
-
-    s = lax.while_loop(cond, functools.partial(_iterate, problem, data, settings), init)
-    status = jnp.where(s.status == Status.RUNNING, Status.MAX_ITERATIONS, s.status)
-    return Solution(
-        s.X, s.U, s.K, s.d, s.cost, s.iteration, status.astype(jnp.int32), s.rho, s.history
-    )
+    s = out.state
+    return Solution(s.X, s.U, s.K, s.d, s.cost, out.iteration, out.status, s.rho, out.history)

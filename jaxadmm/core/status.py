@@ -1,4 +1,5 @@
-"""Outcome codes shared by every solver (iLQR, augmented Lagrangian, ADMM, joint)."""
+"""Outcome codes shared by every solver (iLQR, augmented Lagrangian, ADMM, joint, rounds);
+`loop.py` sets them."""
 
 import enum
 
@@ -10,7 +11,7 @@ class Status(enum.IntEnum):
     MAX_ITERATIONS = 1
     LINE_SEARCH_FAILED = 2
     NONFINITE = 3
-    RUNNING = 4  # internal: the loop has not stopped yet
+    RUNNING = 4  # internal: the loop (`loop.py`) has not stopped yet
 
     @property
     def label(self) -> str:

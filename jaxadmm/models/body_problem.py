@@ -1,8 +1,8 @@
 """One body's trajectory problem: its discrete dynamics and quadratic cost.
 
-`BodyProblem` (static) + `BodyData` (arrays) implement the problem protocol of `ilqr.py`.
-Agents and the load of a team are BodyProblems whose residuals are extended with
-coupling-constraint penalties (`team.py`, `admm.py`).
+`BodyProblem` (static) + `BodyData` (arrays) implement the problem protocol of
+`jaxadmm.core.ilqr`. Agents and the load of a team are BodyProblems whose residuals are
+extended with coupling-constraint penalties (`jaxadmm.team.subproblems`).
 """
 
 from __future__ import annotations

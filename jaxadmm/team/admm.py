@@ -1,6 +1,6 @@
 """ADMM over the bodies of a team: the load and the b agents solve their own iLQR problems.
 
-Augmented Lagrangian of the coupling constraints c (see `team.py`), one multiplier λ and
+Augmented Lagrangian of the coupling constraints c (see `model.py`), one multiplier λ and
 penalty μ per constraint and knot:  L_A = Σ_bodies J + Σ_k [λ_kᵀ c_k + ½ c_kᵀ diag(μ_k) c_k].
 One outer iteration (order "load_first", R19 Algorithm 1):
 
@@ -11,26 +11,26 @@ One outer iteration (order "load_first", R19 Algorithm 1):
 
 Penalties. The bodies are stiffly coupled (rigid cable lengths, equal and opposite forces),
 and a large μ makes each block cling to the other's last iterate: ADMM then becomes primal
-feasible in a few iterations and creeps toward stationarity for thousands (on R19 C, at
-μ = 100 it stopped at +5 % over the joint optimum with its inner solves stalled; at a constant
-μ = 1 it was still +5 % after 3000 iterations). With small penalties the multipliers move the
-bodies to the optimum quickly, but feasibility is slow. Hence `penalty_hold`: outer iterations
-at small initial penalties (the Newton rows smaller still, `newton_penalty_ratio`: on C a
-penalty on them above 1e-3 was what slowed the team most), then the geometric growth to
+feasible in a few iterations and creeps toward stationarity, its inner solves stalled. With
+small penalties the multipliers move the bodies to the optimum quickly, but feasibility is
+slow. Hence `penalty_hold`: outer iterations at small initial penalties (the Newton rows, the
+stiffest coupling, smaller still: `newton_penalty_ratio`), then the geometric growth to
 feasibility from multipliers that are already close.
 
 Order "agents_first" (R19 Algorithm 2, "parallel") solves the agents against the previous load
 first. Primal residual: max|c|. Dual residual (Boyd et al., in constraint space): the change of
 the constraint values caused by the second block's update, μ∘(c(B1⁺, B2⁺) − c(B1⁺, B2)).
 Stop when both are below their tolerances. Inner solves are warm-started and capped (inexact);
-the first outer iteration may have a larger cap. The loop is one `lax.while_loop` with
-preallocated histories, over the pieces `init` -> `step` (while `running`) -> `finish`, which
-`batch.py`'s refill scheduler also calls one outer iteration at a time.
+the first outer iteration may have a larger cap. The outer loop is `core.loop`'s (one
+`lax.while_loop`, preallocated histories, the status, non-finite iterations), over the pieces
+`init` -> `step` (while `running`) -> `finish`, which callers may also drive one outer
+iteration at a time (`batch.py`'s refill scheduler). Progress: `solve(..., progress=fn)`
+calls fn on the host after every outer iteration (a host callback compiled in only then).
 
 Local constraints of each body (`environment.py`: thrust, floor, ceiling, obstacles, taut
 cables, separation against the other agents' previous trajectories) are inequality terms of
 the same augmented Lagrangian, in that body's subproblem only. For the tension model,
-`team.position_copies` adds position copies (below). `presolve="load"` starts from the load
+`team.position_copies` adds position copies (`copies.py`). `presolve="load"` starts from the load
 solved alone, `presolve="team"` from the best rigid-formation motion of the whole team
 (`presolve_load`).
 """
@@ -43,9 +43,8 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
-from jaxadmm.core import ilqr
+from jaxadmm.core import ilqr, loop
 from jaxadmm.core.status import Status
 from jaxadmm.team import model as tm
 from jaxadmm.team.copies import extend_controls, model_controls
@@ -91,7 +90,10 @@ class Settings(NamedTuple):
 
 
 class History(NamedTuple):
-    """Per outer iteration (max_outer_iterations,), NaN past the end."""
+    """Per outer iteration (max_outer_iterations,), NaN past the end (inner_iterations: int32,
+    zero past the end): max_violation (= primal_residual), cost, penalty (the largest μ the
+    iteration used), primal_residual, dual_residual, cable_length_error (metres),
+    inner_iterations (the load's plus the slowest agent's iLQR passes)."""
 
     max_violation: jax.Array
     cost: jax.Array
@@ -105,8 +107,9 @@ class History(NamedTuple):
 class Solution(NamedTuple):
     """XL: (N, nxL), UL: (N-1, nuL), XA: (b, N, nx), UA: (b, N-1, nu), cost: (),
     max_violation: () (distance in squared form), cable_length_error: () metres,
-    primal_residual, dual_residual: (), status: (), outer_iterations: (),
-    lam, mu: final Duals, history: History, iterates: (XL, XA) per outer iteration when stored."""
+    primal_residual, dual_residual: () of the last outer iteration, status: (),
+    outer_iterations: (), lam, mu: final Duals, history: History, iterates: (XL (K, N, nxL),
+    XA (K, b, N, nx)) per outer iteration when stored (zero past the end), else None."""
 
     XL: jax.Array
     UL: jax.Array
@@ -125,11 +128,11 @@ class Solution(NamedTuple):
     iterates: Any
 
 
-class State(NamedTuple):
-    """The ADMM iterate between outer iterations (`init`, `step`, `finish`): the trajectories
-    XL: (N, nxL), UL, XA: (b, N, nx), UA (ADMM controls, copies included), the Duals lam and
-    mu, the last primal and dual residuals, penalty changes, outer iterations done, status
-    (RUNNING until a stop), the preallocated History and the stored iterates (or None)."""
+class Iterate(NamedTuple):
+    """The ADMM iterate: the trajectories XL: (N, nxL), UL: (N-1, nuL(+b·w)), XA: (b, N, nx),
+    UA: (b, N-1, nu(+w)) (ADMM controls, copies included), the Duals lam and mu, primal,
+    dual: () the residuals after the latest outer iteration (before the first: max violation
+    of the initial trajectories, ∞), changes: () int32 adaptive penalty changes so far."""
 
     XL: jax.Array
     UL: jax.Array
@@ -140,25 +143,27 @@ class State(NamedTuple):
     primal: jax.Array
     dual: jax.Array
     changes: jax.Array
-    outer: jax.Array
-    status: jax.Array
+
+
+class Trace(NamedTuple):
+    """What the loop records per outer iteration: history: History; iterates: (XL, XA) buffers
+    (K, N, nxL), (K, b, N, nx) when stored, else None."""
+
     history: History
     iterates: Any
 
 
-_progress_hook: Callable | None = None
+class State(loop.Loop):
+    """The ADMM loop between outer iterations (`init`, `step`, `finish`): state: `Iterate`,
+    history: `Trace`, iteration: () outer iterations done (also `outer`), status: () RUNNING
+    until a stop."""
 
+    __slots__ = ()
 
-def set_progress_hook(fn: Callable | None):
-    """Register fn(iteration, max_violation, dual_residual, cost, penalty, XL, XA) (NumPy
-    arguments), called after every outer iteration of solves run with progress=True."""
-    global _progress_hook
-    _progress_hook = fn
-
-
-def _emit(*args):
-    if _progress_hook is not None:
-        _progress_hook(*args)
+    @property
+    def outer(self):
+        """Outer iterations done. -> () int32."""
+        return self.iteration
 
 
 def init(
@@ -193,53 +198,31 @@ def init(
     dtype = XL0.dtype
     lam0 = jax.tree.map(jnp.zeros_like, c0)
     mu0 = jax.tree.map(lambda a: jnp.full_like(a, settings.penalty_initial), c0)
-    newton = mu0.stage[..., :-1] * settings.newton_penalty_ratio  # the last column: distance
-    mu0 = mu0._replace(stage=mu0.stage.at[..., :-1].set(newton))
-    nan = jnp.full((max_outer_iterations,), jnp.nan, dtype)
-    hist = History(nan, nan, nan, nan, nan, nan, jnp.zeros((max_outer_iterations,), jnp.int32))
+    stage = mu0.eq.stage  # the last column: distance; the others: the Newton rows
+    stage = stage.at[..., :-1].set(stage[..., :-1] * settings.newton_penalty_ratio)
+    mu0 = mu0._replace(eq=mu0.eq._replace(stage=stage))
+    scalar = jax.ShapeDtypeStruct((), dtype)
+    history = loop.buffers(
+        History(*[scalar] * 6, jax.ShapeDtypeStruct((), jnp.int32)), max_outer_iterations
+    )
     iterates = None
     if store_iterates:
-        iterates = (
-            jnp.zeros((max_outer_iterations,) + XL0.shape, dtype),
-            jnp.zeros((max_outer_iterations,) + XA0.shape, dtype),
-        )
-    return State(
-        XL0,
-        UL0,
-        XA0,
-        UA0,
-        lam0,
-        mu0,
-        max_violation(c0),
-        jnp.asarray(jnp.inf, dtype),
-        jnp.int32(0),
-        jnp.int32(0),
-        jnp.int32(Status.RUNNING),
-        hist,
-        iterates,
+        iterates = loop.buffers((XL0, XA0), max_outer_iterations, fill=0.0)
+    state = Iterate(
+        XL0, UL0, XA0, UA0, lam0, mu0, max_violation(c0), jnp.asarray(jnp.inf, dtype), jnp.int32(0)
     )
+    return State(*loop.init(state, Trace(history, iterates)))
 
 
 def running(s: State):
     """Whether another outer iteration is due: status RUNNING and below the cap (the length
     of the histories). -> () bool."""
-    return (s.status == Status.RUNNING) & (s.outer < s.history.cost.shape[0])
+    return loop.running(s)
 
 
-def step(
-    team: tm.Team,
-    data: tm.TeamData,
-    s: State,
-    settings: Settings = Settings(),
-    order: str = "load_first",
-    schedule: str = "geometric",
-    inner_max_iterations: int = 100,
-    progress: bool = False,
-) -> State:
-    """One outer iteration (the module docstring): both blocks, multipliers, penalties,
-    residuals, stop test, history. A non-finite iteration keeps the previous trajectories
-    and multipliers and sets status NONFINITE. Callers stop when `running(s)` is false."""
-    cap = jnp.where(s.outer == 0, settings.inner_first_iterations, settings.inner_iterations)
+def _outer(team, data, settings, order, schedule, inner_max_iterations, progress, store, s, i):
+    """One outer iteration from the iterate s (i: outer iterations done) -> `loop.Step`."""
+    cap = jnp.where(i == 0, settings.inner_first_iterations, settings.inner_iterations)
     args = (settings, cap, inner_max_iterations)
     if order == "load_first":
         L = solve_load(team, data, s.XA, s.UA, s.lam, s.mu, s.UL, *args)
@@ -265,7 +248,7 @@ def step(
             grow, settings.adapt_factor, jnp.where(shrink, 1.0 / settings.adapt_factor, 1.0)
         )
         changes = s.changes + (grow | shrink).astype(jnp.int32)
-    held = s.outer + 1 < settings.penalty_hold
+    held = i + 1 < settings.penalty_hold
     factor = jnp.where(held, 1.0, factor)
     changes = jnp.where(held, s.changes, changes)
     mu = jax.tree.map(lambda m: jnp.minimum(m * factor, settings.penalty_max), s.mu)
@@ -284,54 +267,81 @@ def step(
         & (dual <= settings.dual_tolerance * lam_scale)
         & ~inner_failed
     )
-    status = jnp.where(done, Status.CONVERGED, Status.RUNNING)
-    status = jnp.where(finite, status, Status.NONFINITE).astype(jnp.int32)
-    pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, old)
-    i = s.outer
-    h = s.history
-    length_err = jnp.max(tm.cable_length_error(team, data, L.X, A.X))
-    history = History(
-        h.max_violation.at[i].set(primal),
-        h.cost.at[i].set(cost),
-        h.penalty.at[i].set(max_abs(s.mu)),
-        h.primal_residual.at[i].set(primal),
-        h.dual_residual.at[i].set(dual),
-        h.cable_length_error.at[i].set(length_err),
-        h.inner_iterations.at[i].set(L.iterations + jnp.max(A.iterations)),
+    penalty = max_abs(s.mu)
+    record = Trace(
+        History(
+            primal,
+            cost,
+            penalty,
+            primal,
+            dual,
+            jnp.max(tm.cable_length_error(team, data, L.X, A.X)),
+            L.iterations + jnp.max(A.iterations),
+        ),
+        (L.X, A.X) if store else None,
     )
-    its = s.iterates
-    if its is not None:
-        its = (its[0].at[i].set(L.X), its[1].at[i].set(A.X))
     if progress:
-        jax.debug.callback(_emit, i, primal, dual, cost, max_abs(s.mu), L.X, A.X)
-    XL, UL, XA, UA, lam, mu = pick(
-        (L.X, L.U, A.X, A.U, lam, mu), (s.XL, s.UL, s.XA, s.UA, s.lam, s.mu)
+        jax.debug.callback(progress, i, primal, dual, cost, penalty, L.X, A.X)
+    new = Iterate(L.X, L.U, A.X, A.U, lam, mu, primal, dual, changes)
+    return loop.Step(new, record, converged=done, finite=finite)
+
+
+def _check_progress(progress):
+    if progress and not callable(progress):
+        raise TypeError(f"progress: a callable or None, got {progress!r}")
+
+
+def step(
+    team: tm.Team,
+    data: tm.TeamData,
+    s: State,
+    settings: Settings = Settings(),
+    order: str = "load_first",
+    schedule: str = "geometric",
+    inner_max_iterations: int = 100,
+    progress: Callable | None = None,
+) -> State:
+    """One outer iteration (the module docstring): both blocks, multipliers, penalties,
+    residuals, stop test, history. A non-finite iteration keeps the previous iterate, records
+    its own values and sets status NONFINITE. Callers stop when `running(s)` is false.
+
+    progress: None, or fn(iteration, max_violation, dual_residual, cost, penalty, XL, XA)
+    called on the host (NumPy arguments) after the iteration, whatever its outcome.
+    """
+    _check_progress(progress)
+    store = s.history.iterates is not None
+    body = functools.partial(
+        _outer, team, data, settings, order, schedule, inner_max_iterations, progress, store
     )
-    return State(XL, UL, XA, UA, lam, mu, primal, dual, changes, i + 1, status, history, its)
+    return loop.advance(body, s)
 
 
 def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
-    """The Solution of a state: status MAX_ITERATIONS if still RUNNING, model controls, cost."""
-    status = jnp.where(s.status == Status.RUNNING, Status.MAX_ITERATIONS, s.status)
-    UL, UA = model_controls(team, s.UL, s.UA)
-    cost = tm.team_cost(team, data, s.XL, UL, s.XA, UA)
-    length_err = jnp.max(tm.cable_length_error(team, data, s.XL, s.XA))
+    """The Solution of a state: status MAX_ITERATIONS if still RUNNING, model controls, cost,
+    the residuals of the last outer iteration (the initial ones before the first)."""
+    s = loop.finish(s)
+    x, h = s.state, s.history.history
+    UL, UA = model_controls(team, x.UL, x.UA)
+    cost = tm.team_cost(team, data, x.XL, UL, x.XA, UA)
+    length_err = jnp.max(tm.cable_length_error(team, data, x.XL, x.XA))
+    # the residuals as recorded: after a non-finite iteration, that iteration's
+    primal, dual = loop.last((h.primal_residual, h.dual_residual), s, (x.primal, x.dual))
     return Solution(
-        s.XL,
+        x.XL,
         UL,
-        s.XA,
+        x.XA,
         UA,
         cost,
-        s.primal,
+        primal,
         length_err,
-        s.primal,
-        s.dual,
-        status.astype(jnp.int32),
-        s.outer,
-        s.lam,
-        s.mu,
-        s.history,
-        s.iterates,
+        primal,
+        dual,
+        s.status,
+        s.iteration,
+        x.lam,
+        x.mu,
+        h,
+        s.history.iterates,
     )
 
 
@@ -359,12 +369,17 @@ def solve(
     max_outer_iterations: int = 30,
     inner_max_iterations: int = 100,
     store_iterates: bool = False,
-    progress: bool = False,
+    progress: Callable | None = None,
     X0=None,
     presolve: bool | str = False,
 ) -> Solution:
     """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu): `init`, then `step`
-    in one `lax.while_loop` while `running`, then `finish` (X0, presolve: see `init`)."""
+    in one `lax.while_loop` while `running`, then `finish` (X0, presolve: see `init`).
+
+    progress (static; hashable, compared by identity for a function): None, or the host
+    callback of `step`, compiled in only when given.
+    """
+    _check_progress(progress)
     s = init(team, data, UL0, UA0, settings, max_outer_iterations, store_iterates, X0, presolve)
     body = functools.partial(
         step,
@@ -376,4 +391,4 @@ def solve(
         inner_max_iterations=inner_max_iterations,
         progress=progress,
     )
-    return finish(team, data, lax.while_loop(running, body, s))
+    return finish(team, data, jax.lax.while_loop(running, body, s))

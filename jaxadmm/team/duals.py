@@ -1,5 +1,6 @@
-"""The team's constraint values, multipliers and penalties in one layout (`Duals`), and
-their updates: max violation, the multiplier step, the dual residual."""
+"""The team's constraint values, multipliers and penalties in one layout (`Duals`: an
+equality sub-tree and an inequality sub-tree), and their updates: max violation, the
+multiplier step, the dual residual, each a `jax.tree.map` over the sub-trees."""
 
 from __future__ import annotations
 
@@ -13,14 +14,13 @@ from jaxadmm.team import model as tm
 from jaxadmm.team.copies import copy_rows, copy_width, model_controls
 
 
-class Duals(NamedTuple):
-    """Multipliers (or penalties, or values) of the team's constraints.
+class Equalities(NamedTuple):
+    """The team's equality constraints c = 0 (values, multipliers or penalties).
 
-    Equalities: stage: (b, N-1, nc) coupling at stage knots, terminal: (b, 1) terminal
-    distance, goal_load: (nxL,) or (0,), goal_agents: (b, nx) or (b, 0) terminal goals,
-    copies: (b, N-1, 2d) or (b, N-1, 0) the position copies of the tension model (below).
-    Inequalities h ≤ 0 (`environment.py`): agents_ineq: (b, N-1, na), agents_ineq_N: (b, naN),
-    load_ineq: (N-1, nl), load_ineq_N: (nlN,) (width 0 without limits).
+    stage: (b, N-1, nc) coupling of each agent with the load at the stage knots (the last
+    column: the cable distance); terminal: (b, 1) terminal distance; goal_load: (nxL,) or (0,)
+    and goal_agents: (b, nx) or (b, 0) the terminal goals; copies: (b, N-1, 2w) the position
+    copies of the tension model (`copies.py`; w = 0 without them).
     """
 
     stage: jax.Array
@@ -28,19 +28,53 @@ class Duals(NamedTuple):
     goal_load: jax.Array
     goal_agents: jax.Array
     copies: jax.Array
-    agents_ineq: jax.Array
-    agents_ineq_N: jax.Array
-    load_ineq: jax.Array
-    load_ineq_N: jax.Array
 
 
-EQUALITIES = ("stage", "terminal", "goal_load", "goal_agents", "copies")
-INEQUALITIES = ("agents_ineq", "agents_ineq_N", "load_ineq", "load_ineq_N")
+class Inequalities(NamedTuple):
+    """The bodies' local constraints h ≤ 0 (`environment.py`; width 0 without limits).
+
+    agents: (b, N-1, na) at the stage knots, agents_N: (b, naN) at the last knot;
+    load: (N-1, nl), load_N: (nlN,).
+    """
+
+    agents: jax.Array
+    agents_N: jax.Array
+    load: jax.Array
+    load_N: jax.Array
+
+
+class Duals(NamedTuple):
+    """Values, multipliers or penalties of every constraint of the team: eq: `Equalities`,
+    ineq: `Inequalities`."""
+
+    eq: Equalities
+    ineq: Inequalities
+
+
+class AgentDuals(NamedTuple):
+    """Agent i's slice of a `Duals` (its rows of the constraints its subproblem carries).
+
+    stage: (N-1, nc), terminal: (1,), goal: (nx,) or (0,), copies: (N-1, 2w),
+    ineq: (N-1, na), ineq_N: (naN,). With a leading axis b for every agent at once.
+    """
+
+    stage: jax.Array
+    terminal: jax.Array
+    goal: jax.Array
+    copies: jax.Array
+    ineq: jax.Array
+    ineq_N: jax.Array
+
+
+def agent_duals(d: Duals) -> AgentDuals:
+    """Every agent's slice of d (leading axis b; index it, or `vmap` over it)."""
+    e, h = d.eq, d.ineq
+    return AgentDuals(e.stage, e.terminal, e.goal_agents, e.copies, h.agents, h.agents_N)
 
 
 def constraint_values(team: tm.Team, data: tm.TeamData, XL, UL, XA, UA) -> Duals:
     """Every constraint value of the team in the Duals layout (controls with or without the
-    copies; without them the copy rows are zero)."""
+    copies; without them the copy rows are empty)."""
     if copy_width(team) and UA.shape[-1] > team.agent.nu:
         copies = jax.vmap(
             lambda i, X, U: jax.vmap(lambda x, u, xl, ul: copy_rows(team, i, x, u, xl, ul))(
@@ -58,42 +92,42 @@ def constraint_values(team: tm.Team, data: tm.TeamData, XL, UL, XA, UA) -> Duals
         ga = jnp.zeros((team.num_agents, 0), XL.dtype)
     ha, haN = tm.all_agent_local(team, data, XA, UA)
     hl, hlN = tm.load_local(team, data.env, XL, UL)
-    return Duals(stage, terminal, gl, ga, copies, ha, haN, hl, hlN)
+    return Duals(Equalities(stage, terminal, gl, ga, copies), Inequalities(ha, haN, hl, hlN))
+
+
+def _largest(scalars):
+    """The largest of a pytree of () values. -> ()."""
+    return jnp.max(jnp.stack(jax.tree.leaves(scalars)))
+
+
+def _peak(a):
+    """max of one leaf, 0 for an empty leaf. -> ()."""
+    return jnp.max(a, initial=0.0)
 
 
 def max_abs(d: Duals):
-    return jnp.max(jnp.stack([jnp.max(jnp.abs(a), initial=0.0) for a in d]))
+    """max |d| over every entry. -> ()."""
+    return _largest(jax.tree.map(lambda a: _peak(jnp.abs(a)), d))
 
 
 def max_violation(c: Duals):
     """max |c| over the equalities and max(h, 0) over the inequalities. -> ()."""
-    eq = [cons.violation_eq(getattr(c, f)) for f in EQUALITIES]
-    ineq = [cons.violation_ineq(getattr(c, f)) for f in INEQUALITIES]
-    return jnp.max(jnp.stack(eq + ineq))
+    eq = jax.tree.map(cons.violation_eq, c.eq)
+    ineq = jax.tree.map(cons.violation_ineq, c.ineq)
+    return _largest((eq, ineq))
 
 
 def update_multipliers(lam: Duals, mu: Duals, c: Duals, lambda_max) -> Duals:
     """λ ← clip(λ + μc, ±λ_max) (equalities), clip(λ + μh, 0, λ_max) (inequalities)."""
-    out = {
-        f: cons.update_eq(getattr(lam, f), getattr(mu, f), getattr(c, f), lambda_max)
-        for f in EQUALITIES
-    }
-    out.update(
-        {
-            f: cons.update_ineq(getattr(lam, f), getattr(mu, f), getattr(c, f), lambda_max)
-            for f in INEQUALITIES
-        }
+    eq = jax.tree.map(lambda l, m, v: cons.update_eq(l, m, v, lambda_max), lam.eq, mu.eq, c.eq)
+    ineq = jax.tree.map(
+        lambda l, m, v: cons.update_ineq(l, m, v, lambda_max), lam.ineq, mu.ineq, c.ineq
     )
-    return Duals(**out)
+    return Duals(eq, ineq)
 
 
 def dual_residual(mu: Duals, c: Duals, c_half: Duals):
-    """max |μ∘(c − c_half)| over the coupling (equality) constraints. -> ()."""
-    return jnp.max(
-        jnp.stack(
-            [
-                jnp.max(jnp.abs(getattr(mu, f) * (getattr(c, f) - getattr(c_half, f))), initial=0.0)
-                for f in EQUALITIES
-            ]
-        )
+    """max |μ∘(c − c_half)| over the equality (coupling) constraints. -> ()."""
+    return _largest(
+        jax.tree.map(lambda m, a, b: _peak(jnp.abs(m * (a - b))), mu.eq, c.eq, c_half.eq)
     )

@@ -14,7 +14,7 @@ Every constraint is an inequality h ≤ 0 (handled by the augmented Lagrangian, 
 State rows are not imposed at the fixed initial knot (k = 0), which no control can change.
 `Limits` (static) says which rows exist; `Environment` holds the numbers (arrays, so changing
 an obstacle does not recompile). Separation couples agents: in ADMM agent i sees the other
-agents' trajectories of the previous outer iteration (see `admm.py`).
+agents' trajectories of the previous outer iteration (see `jaxadmm.team.admm`).
 """
 
 from __future__ import annotations

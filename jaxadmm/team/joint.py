@@ -2,7 +2,7 @@
 
 Joint state z = [x_L; x_1; …; x_b] (nxL + b·nx), control v = [u_L; u_1; …; u_b]
 (nuL + b·nu). Dynamics are the bodies' own (cable directions from knot k in the tension model),
-the cost is the sum of the bodies' costs, and the coupling constraints of `team.py` (plus the
+the cost is the sum of the bodies' costs, and the coupling constraints of `model.py` (plus the
 optional terminal goals) are handled by the augmented Lagrangian of `auglag.py`.
 """
 

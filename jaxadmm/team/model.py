@@ -36,7 +36,7 @@ class Team:
     attitude_error: quaternion error in agent costs, terminal_goal: x_N = goal constraints
     for every body, load_goal: x_N = goal for the load only, limits: the local constraints
     of `environment.py`, position_copies: ADMM gives each body copies of the other cable
-    ends' positions (tension model, see `admm.py`)."""
+    ends' positions (tension model, see `jaxadmm.team.copies`)."""
 
     agent: Body
     num_agents: int

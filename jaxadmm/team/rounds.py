@@ -10,12 +10,16 @@ Start: `presolve.presolve_load` (the load alone, its agents carried in formation
    its cable input equal to the load's (tension γ_A,i = γ_L,i, or force f_A,i = −f_L,i) and
    its local constraints (separation against the other agents' previous trajectories); AL-iLQR
    to convergence, its own multipliers;
-3. the round's violation: every team constraint on the new trajectories, and the motion of the
-   agents since the load's solve, max |r_i − r_i^used| (the load's dynamics used the old
-   positions, so this is its physical inconsistency).
+3. the round's violation: the larger of every team constraint on the new trajectories
+   (primal_residual) and the motion of the agents since the load's solve,
+   agent_motion = max |r_i − r_i^used| (the load's dynamics used the old positions, so this
+   is its physical inconsistency).
 
 Stop when the violation ≤ constraint_tolerance (converged) or after max_rounds (RAL20: 3).
-Nothing but trajectories is communicated; multipliers stay inside each solve.
+Nothing but trajectories is communicated; multipliers stay inside each solve, so there are no
+team multipliers, penalties or dual residual to report. The rounds are `core.loop`'s loop;
+a round with a non-finite result stops it (status NONFINITE) with that round's trajectories
+as they are.
 """
 
 from __future__ import annotations
@@ -26,12 +30,11 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
-from jaxadmm.core import auglag, integrators
+from jaxadmm.core import auglag, integrators, loop
 from jaxadmm.core.status import Status
 from jaxadmm.models.body_problem import BodyData
-from jaxadmm.team import admm, duals, presolve
+from jaxadmm.team import duals, presolve
 from jaxadmm.team import environment as envm
 from jaxadmm.team import model as tm
 
@@ -132,15 +135,98 @@ def agent_cable_inputs(team: tm.Team, UL):
     return -jnp.transpose(UL.reshape(n, team.num_agents, team.dim), (1, 0, 2))
 
 
-class _State(NamedTuple):
+class History(NamedTuple):
+    """Per round (max_rounds,), NaN past the end (inner_iterations: int32, zero past the end):
+    max_violation: the round's violation, max(primal_residual, agent_motion); cost;
+    primal_residual: max violation of the team constraints; agent_motion: max |r_i − r_i^used|
+    (metres); cable_length_error (metres); inner_iterations: the load's plus the slowest
+    agent's iLQR passes."""
+
+    max_violation: jax.Array
+    cost: jax.Array
+    primal_residual: jax.Array
+    agent_motion: jax.Array
+    cable_length_error: jax.Array
+    inner_iterations: jax.Array
+
+
+class Solution(NamedTuple):
+    """XL: (N, nxL), UL: (N-1, nuL), XA: (b, N, nx), UA: (b, N-1, nu), cost: (),
+    max_violation: () the last round's violation (∞ before the first), cable_length_error: ()
+    metres, status: (), rounds: () rounds done, history: History."""
+
+    XL: jax.Array
+    UL: jax.Array
+    XA: jax.Array
+    UA: jax.Array
+    cost: jax.Array
+    max_violation: jax.Array
+    cable_length_error: jax.Array
+    status: jax.Array
+    rounds: jax.Array
+    history: History
+
+
+class _Iterate(NamedTuple):
+    """XL, UL, XA, UA: the latest trajectories; violation: () the latest round's."""
+
     XL: jax.Array
     UL: jax.Array
     XA: jax.Array
     UA: jax.Array
     violation: jax.Array
-    round: jax.Array
-    status: jax.Array
-    history: admm.History
+
+
+def _round(team, data, settings, constraint_tolerance, al_iterations, inner_max_iterations, s, i):
+    """One round (the module docstring) from the iterate s -> `loop.Step`."""
+    b, d = team.num_agents, team.dim
+    bcast = lambda a: jnp.broadcast_to(a, (b,) + a.shape)
+    P = s.XA[:, :, :d]
+    L = auglag.solve(
+        LoadRound(team),
+        LoadRoundData(data.load, data.cable_length, P, data.env),
+        data.x0_load,
+        s.UL,
+        settings,
+        al_iterations,
+        inner_max_iterations,
+    )
+    agent_data = AgentRoundData(
+        data.agents,
+        jnp.arange(b),
+        data.cable_length,
+        bcast(L.X),
+        agent_cable_inputs(team, L.U),
+        bcast(P),
+        jax.tree.map(bcast, data.env),
+    )
+    A = jax.vmap(
+        lambda dd, x0, U0: auglag.solve(
+            AgentRound(team), dd, x0, U0, settings, al_iterations, inner_max_iterations
+        )
+    )(agent_data, data.x0_agents, s.UA)
+    c = duals.constraint_values(team, data, L.X, L.U, A.X, A.U)
+    primal = duals.max_violation(c)
+    moved = jnp.max(jnp.abs(A.X[:, :, :d] - P))
+    violation = jnp.maximum(primal, moved)
+    cost = tm.team_cost(team, data, L.X, L.U, A.X, A.U)
+    failed = (
+        (L.status == Status.NONFINITE) | jnp.any(A.status == Status.NONFINITE) | ~jnp.isfinite(cost)
+    )
+    record = History(
+        violation,
+        cost,
+        primal,
+        moved,
+        jnp.max(tm.cable_length_error(team, data, L.X, A.X)),
+        L.inner_iterations + jnp.max(A.inner_iterations),
+    )
+    return loop.Step(
+        _Iterate(L.X, L.U, A.X, A.U, violation),
+        record,
+        converged=violation <= constraint_tolerance,
+        finite=~failed,
+    )
 
 
 @functools.partial(
@@ -156,84 +242,27 @@ def solve(
     max_rounds: int = 3,
     al_iterations: int = 20,
     inner_max_iterations: int = 100,
-) -> admm.Solution:
-    """The rounds from the initial controls (the presolve first). -> `admm.Solution` (lam and
-    mu are zeros: the multipliers live inside each subproblem solve)."""
+) -> Solution:
+    """The rounds from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu), the presolve
+    first. settings: every subproblem's AL-iLQR; constraint_tolerance: the stop test."""
     (XL0, XA0), UL0, UA0 = presolve.presolve_load(team, data, UL0, UA0)
     dtype = XL0.dtype
-    b, d = team.num_agents, team.dim
-    nan = jnp.full((max_rounds,), jnp.nan, dtype)
-    hist = admm.History(nan, nan, nan, nan, nan, nan, jnp.zeros((max_rounds,), jnp.int32))
-    init = _State(
-        XL0,
-        UL0,
-        XA0,
-        UA0,
-        jnp.asarray(jnp.inf, dtype),
-        jnp.int32(0),
-        jnp.int32(Status.RUNNING),
-        hist,
+    init = _Iterate(XL0, UL0, XA0, UA0, jnp.asarray(jnp.inf, dtype))
+    scalar = jax.ShapeDtypeStruct((), dtype)
+    step = functools.partial(
+        _round, team, data, settings, constraint_tolerance, al_iterations, inner_max_iterations
     )
-    bcast = lambda a: jnp.broadcast_to(a, (b,) + a.shape)
-
-    def cond(s):
-        return (s.status == Status.RUNNING) & (s.round < max_rounds)
-
-    def body(s: _State):
-        P = s.XA[:, :, :d]
-        L = auglag.solve(
-            LoadRound(team),
-            LoadRoundData(data.load, data.cable_length, P, data.env),
-            data.x0_load,
-            s.UL,
-            settings,
-            al_iterations,
-            inner_max_iterations,
-        )
-        agent_data = AgentRoundData(
-            data.agents,
-            jnp.arange(b),
-            data.cable_length,
-            bcast(L.X),
-            agent_cable_inputs(team, L.U),
-            bcast(P),
-            jax.tree.map(bcast, data.env),
-        )
-        A = jax.vmap(
-            lambda dd, x0, U0: auglag.solve(
-                AgentRound(team), dd, x0, U0, settings, al_iterations, inner_max_iterations
-            )
-        )(agent_data, data.x0_agents, s.UA)
-        c = duals.constraint_values(team, data, L.X, L.U, A.X, A.U)
-        moved = jnp.max(jnp.abs(A.X[:, :, :d] - P))
-        violation = jnp.maximum(duals.max_violation(c), moved)
-        cost = tm.team_cost(team, data, L.X, L.U, A.X, A.U)
-        failed = (
-            (L.status == Status.NONFINITE)
-            | jnp.any(A.status == Status.NONFINITE)
-            | ~jnp.isfinite(cost)
-        )
-        status = jnp.where(violation <= constraint_tolerance, Status.CONVERGED, Status.RUNNING)
-        status = jnp.where(failed, Status.NONFINITE, status).astype(jnp.int32)
-        i, h = s.round, s.history
-        length_err = jnp.max(tm.cable_length_error(team, data, L.X, A.X))
-        history = admm.History(
-            h.max_violation.at[i].set(violation),
-            h.cost.at[i].set(cost),
-            h.penalty.at[i].set(jnp.nan),
-            h.primal_residual.at[i].set(duals.max_violation(c)),
-            h.dual_residual.at[i].set(moved),
-            h.cable_length_error.at[i].set(length_err),
-            h.inner_iterations.at[i].set(L.inner_iterations + jnp.max(A.inner_iterations)),
-        )
-        return _State(L.X, L.U, A.X, A.U, violation, i + 1, status, history)
-
-    s = lax.while_loop(cond, body, init)
-    status = jnp.where(s.status == Status.RUNNING, Status.MAX_ITERATIONS, s.status)
+    out = loop.iterate(
+        step,
+        init,
+        record=History(*[scalar] * 5, jax.ShapeDtypeStruct((), jnp.int32)),
+        max_iterations=max_rounds,
+        keep_finite=False,
+    )
+    s = out.state
     cost = tm.team_cost(team, data, s.XL, s.UL, s.XA, s.UA)
     length_err = jnp.max(tm.cable_length_error(team, data, s.XL, s.XA))
-    zero = jnp.zeros((), dtype)
-    return admm.Solution(
+    return Solution(
         s.XL,
         s.UL,
         s.XA,
@@ -241,12 +270,7 @@ def solve(
         cost,
         s.violation,
         length_err,
-        s.violation,
-        zero,
-        status.astype(jnp.int32),
-        s.round,
-        None,
-        None,
-        s.history,
-        None,
+        out.status,
+        out.iteration,
+        out.history,
     )

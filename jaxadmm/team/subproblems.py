@@ -15,15 +15,16 @@ from jaxadmm.models.body_problem import BodyData
 from jaxadmm.team import environment as envm
 from jaxadmm.team import model as tm
 from jaxadmm.team.copies import copy_rows, copy_width
-from jaxadmm.team.duals import Duals
+from jaxadmm.team.duals import AgentDuals, Duals, agent_duals
 
 
 class AgentData(NamedTuple):
     """One agent's subproblem. body: its BodyData; index: (); length: (); XL: (N, nxL),
     UL: (N-1, nuL) the load's latest trajectory; others: (b, N, d) every agent's positions of
     the previous outer iteration (separation); env: the Environment; lam, mu: its slice of
-    the Duals (stage (N-1, nc), terminal (1,), goal (nx,) or (0,), ineq (N-1, na),
-    ineq_N (naN,), copies (N-1, 2w)). Controls are the ADMM controls (with copies)."""
+    the Duals (`AgentDuals`: stage (N-1, nc), terminal (1,), goal (nx,) or (0,),
+    copies (N-1, 2w), ineq (N-1, na), ineq_N (naN,)). Controls are the ADMM controls (with
+    copies)."""
 
     body: BodyData
     index: jax.Array
@@ -32,8 +33,8 @@ class AgentData(NamedTuple):
     UL: jax.Array
     others: jax.Array
     env: Any
-    lam: tuple
-    mu: tuple
+    lam: AgentDuals
+    mu: AgentDuals
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,14 +56,14 @@ class AgentSubproblem:
         c = tm.stage_coupling(t, d.length, d.index, x, u, d.XL[k], d.UL[k, : t.load.nu])
         parts = [
             t.agent_problem.stage_residual(d.body, k, x, u),
-            cons.eq_residual(c, d.lam[0][k], d.mu[0][k]),
+            cons.eq_residual(c, d.lam.stage[k], d.mu.stage[k]),
         ]
         if copy_width(t):
             cp = copy_rows(t, d.index, x, v, d.XL[k], d.UL[k])
-            parts.append(cons.eq_residual(cp, d.lam[5][k], d.mu[5][k]))
+            parts.append(cons.eq_residual(cp, d.lam.copies[k], d.mu.copies[k]))
         if t.limits.any:
             h = envm.agent_stage(t.limits, d.env, t.agent, k, x, u, d.index, d.others[:, k])
-            parts.append(cons.ineq_residual(h, d.lam[3][k], d.mu[3][k]))
+            parts.append(cons.ineq_residual(h, d.lam.ineq[k], d.mu.ineq[k]))
         return jnp.concatenate(parts)
 
     def terminal_residual(self, d: AgentData, x):
@@ -71,16 +72,18 @@ class AgentSubproblem:
         goal = x - d.body.cost.x_ref[-1] if t.terminal_goal else jnp.zeros((0,), x.dtype)
         parts = [
             t.agent_problem.terminal_residual(d.body, x),
-            cons.eq_residual(c, d.lam[1], d.mu[1]),
-            cons.eq_residual(goal, d.lam[2], d.mu[2]),
+            cons.eq_residual(c, d.lam.terminal, d.mu.terminal),
+            cons.eq_residual(goal, d.lam.goal, d.mu.goal),
         ]
         if t.limits.any:
             h = envm.agent_terminal(t.limits, d.env, t.agent, x, d.index, d.others[:, -1])
-            parts.append(cons.ineq_residual(h, d.lam[4], d.mu[4]))
+            parts.append(cons.ineq_residual(h, d.lam.ineq_N, d.mu.ineq_N))
         return jnp.concatenate(parts)
 
     def objective_constant(self, d: AgentData):
-        return sum(cons.residual_constant(l, m) for l, m in zip(d.lam, d.mu))
+        # Σ λ²/2μ; the order of the terms fixes the rounding of the sum
+        terms = lambda a: (a.stage, a.terminal, a.goal, a.ineq, a.ineq_N, a.copies)
+        return sum(cons.residual_constant(l, m) for l, m in zip(terms(d.lam), terms(d.mu)))
 
 
 class LoadData(NamedTuple):
@@ -116,16 +119,18 @@ class LoadSubproblem:
         c = jax.vmap(lambda i, ell, xa, ua: tm.stage_coupling(t, ell, i, xa, ua, x, u))(
             idx, d.lengths, d.XA[:, k], d.UA[:, k, : t.agent.nu]
         )
-        al = cons.eq_residual(c, d.lam.stage[:, k], d.mu.stage[:, k])
+        al = cons.eq_residual(c, d.lam.eq.stage[:, k], d.mu.eq.stage[:, k])
         parts = [t.load_problem.stage_residual(d.body, k, x, u), al.reshape(-1)]
         if copy_width(t):
             cp = jax.vmap(lambda i, xa, ua: copy_rows(t, i, xa, ua, x, v))(
                 idx, d.XA[:, k], d.UA[:, k]
             )
-            parts.append(cons.eq_residual(cp, d.lam.copies[:, k], d.mu.copies[:, k]).reshape(-1))
+            parts.append(
+                cons.eq_residual(cp, d.lam.eq.copies[:, k], d.mu.eq.copies[:, k]).reshape(-1)
+            )
         if t.limits.any:
             h = envm.load_stage(t.limits, d.env, t.load, k, x, u)
-            parts.append(cons.ineq_residual(h, d.lam.load_ineq[k], d.mu.load_ineq[k]))
+            parts.append(cons.ineq_residual(h, d.lam.ineq.load[k], d.mu.ineq.load[k]))
         return jnp.concatenate(parts)
 
     def terminal_residual(self, d: LoadData, x):
@@ -134,26 +139,30 @@ class LoadSubproblem:
         goal = x - d.body.cost.x_ref[-1] if t.load_has_goal else jnp.zeros((0,), x.dtype)
         parts = [
             t.load_problem.terminal_residual(d.body, x),
-            cons.eq_residual(c, d.lam.terminal, d.mu.terminal).reshape(-1),
-            cons.eq_residual(goal, d.lam.goal_load, d.mu.goal_load),
+            cons.eq_residual(c, d.lam.eq.terminal, d.mu.eq.terminal).reshape(-1),
+            cons.eq_residual(goal, d.lam.eq.goal_load, d.mu.eq.goal_load),
         ]
         if t.limits.any:
             h = envm.load_terminal(t.limits, d.env, t.load, x)
-            parts.append(cons.ineq_residual(h, d.lam.load_ineq_N, d.mu.load_ineq_N))
+            parts.append(cons.ineq_residual(h, d.lam.ineq.load_N, d.mu.ineq.load_N))
         return jnp.concatenate(parts)
 
     def objective_constant(self, d: LoadData):
-        lam, mu = d.lam, d.mu
-        return sum(
-            cons.residual_constant(getattr(lam, f), getattr(mu, f))
-            for f in ("stage", "terminal", "goal_load", "copies", "load_ineq", "load_ineq_N")
+        # Σ λ²/2μ over the load's rows; the order of the terms fixes the rounding of the sum
+        terms = lambda a: (
+            a.eq.stage,
+            a.eq.terminal,
+            a.eq.goal_load,
+            a.eq.copies,
+            a.ineq.load,
+            a.ineq.load_N,
         )
+        return sum(cons.residual_constant(l, m) for l, m in zip(terms(d.lam), terms(d.mu)))
 
 
 def _agent_data(team: tm.Team, data: tm.TeamData, XL, UL, XA, lam: Duals, mu: Duals) -> AgentData:
     """Every agent's subproblem data (leading axis b; the env and others shared)."""
     b = data.cable_length.shape[0]
-    fields = ("stage", "terminal", "goal_agents", "agents_ineq", "agents_ineq_N", "copies")
     bcast = lambda a: jnp.broadcast_to(a, (b,) + a.shape)
     return AgentData(
         data.agents,
@@ -163,8 +172,8 @@ def _agent_data(team: tm.Team, data: tm.TeamData, XL, UL, XA, lam: Duals, mu: Du
         bcast(UL),
         bcast(XA[:, :, : team.dim]),
         jax.tree.map(bcast, data.env),
-        tuple(getattr(lam, f) for f in fields),
-        tuple(getattr(mu, f) for f in fields),
+        agent_duals(lam),
+        agent_duals(mu),
     )
 
 

@@ -11,7 +11,6 @@ acceleration at rest in the formation, from the bodies' own `continuous` dynamic
 The static estimate (minimum-norm tensions along the cables hold the load; each agent lifts its
 weight plus its cable's vertical pull, level) starts a Gauss-Newton solve with minimum-norm
 steps (the system is underdetermined for b > 3: the smallest change of the estimate is taken).
-For 3 RAL20 quadrotors: γ = 4.64966 N, rotors ≈ 3.32 N, tilted ≈ 15.8° away from the load.
 """
 
 from __future__ import annotations

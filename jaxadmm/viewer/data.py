@@ -1,4 +1,9 @@
-"""Reading and validating run directories (``result.npz`` + ``summary.json``) and batches."""
+"""Reading and validating run directories (``result.npz`` + ``summary.json``) and batches.
+
+The format (file names, arrays, summary fields) and the safe readers are those of
+`jaxadmm.app.results`; this module adds the checks the viewer needs before drawing, each
+failure a `ViewerInputError` naming the file.
+"""
 
 from __future__ import annotations
 
@@ -10,22 +15,28 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-REQUIRED_ARRAYS = (
-    "t",
-    "load_states",
-    "load_controls",
-    "agent_states",
-    "agent_controls",
-    "violation_history",
-    "cost_history",
+import jaxadmm.app.results as fmt
+from jaxadmm.app.results import (
+    AGENT_KINDS,
+    OBSTACLE_FIELDS,
+    OPTIONAL_ARRAYS,
+    REQUIRED_ARRAYS,
+    REQUIRED_MODEL_KEYS,
 )
-OPTIONAL_ARRAYS = ("iterate_load_states", "iterate_agent_states", "tensions")
-REQUIRED_MODEL_KEYS = ("dim", "agent", "num_agents")
-AGENT_KINDS = ("quadrotor", "double_integrator")
-OBSTACLE_FIELDS = {
-    "vertical_cylinder": ("x", "y", "radius"),
-    "horizontal_cylinder": ("x", "z", "radius"),
-}
+
+__all__ = [
+    "AGENT_KINDS",
+    "OBSTACLE_FIELDS",
+    "OPTIONAL_ARRAYS",
+    "REQUIRED_ARRAYS",
+    "REQUIRED_MODEL_KEYS",
+    "RunData",
+    "ViewerInputError",
+    "is_batch_dir",
+    "load_batch",
+    "load_run",
+    "load_runs",
+]
 
 
 class ViewerInputError(ValueError):
@@ -93,12 +104,9 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         _fail(path, "file not found")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            if not hasattr(npz, "files"):
-                _fail(path, "not an .npz archive (a single .npy array)")
-            return {key: np.asarray(npz[key]) for key in npz.files}
-    except ViewerInputError:
-        raise
+        return {key: np.asarray(a) for key, a in fmt.read_npz(path).items()}
+    except fmt.SingleArrayError:
+        _fail(path, "not an .npz archive (a single .npy array)")
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
         _fail(path, f"not a readable .npz archive (truncated or foreign file): {exc}")
 
@@ -107,7 +115,7 @@ def _read_json(path: Path) -> dict[str, Any]:
     if not path.is_file():
         _fail(path, "file not found")
     try:
-        data = json.loads(path.read_text())
+        data = fmt.read_json(path)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         _fail(path, f"not valid JSON: {exc}")
     if not isinstance(data, dict):
@@ -206,7 +214,7 @@ def _make_run(arrays: dict[str, np.ndarray], summary: dict[str, Any], source: st
 
 def is_batch_dir(path: str | Path) -> bool:
     """True when ``path`` holds ``batch.npz`` (a batch of problems)."""
-    return (Path(path) / "batch.npz").is_file()
+    return (Path(path) / fmt.BATCH_NPZ).is_file()
 
 
 def load_run(run_dir: str | Path) -> RunData:
@@ -214,7 +222,7 @@ def load_run(run_dir: str | Path) -> RunData:
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         _fail(run_dir, "not a directory")
-    npz_path, json_path = run_dir / "result.npz", run_dir / "summary.json"
+    npz_path, json_path = run_dir / fmt.RESULT_NPZ, run_dir / fmt.SUMMARY_JSON
     arrays = _read_npz(npz_path)
     summary = _read_json(json_path)
     _check_summary(summary, str(json_path))
@@ -225,7 +233,7 @@ def load_run(run_dir: str | Path) -> RunData:
 def load_batch(batch_dir: str | Path) -> list[RunData]:
     """Read and check ``batch.npz`` (arrays with a leading problem axis M) and ``batch_summary.json``."""
     batch_dir = Path(batch_dir)
-    npz_path, json_path = batch_dir / "batch.npz", batch_dir / "batch_summary.json"
+    npz_path, json_path = batch_dir / fmt.BATCH_NPZ, batch_dir / fmt.BATCH_SUMMARY_JSON
     arrays = _read_npz(npz_path)
     problems = _read_json(json_path).get("problems")
     if not isinstance(problems, list) or not problems:

@@ -1,4 +1,5 @@
-"""Live view of a running solve: the solver's progress hook calls ``LiveView.update`` per outer iteration."""
+"""Live view of a running solve: the `progress` callback of `jaxadmm.solve` calls
+``LiveView.update`` per outer iteration."""
 
 from __future__ import annotations
 

@@ -1,0 +1,167 @@
+"""Shared by the experiment scripts: paths, configs with overlays, float64, timing, tables.
+
+Every script in experiments/ imports this module (`import common`) and nothing from the other
+scripts. Run a script as `python experiments/NAME.py` (its folder is then on `sys.path`) or
+import it with experiments/ on `sys.path` (as tests/test_experiments.py does). This module is
+the one place that sets up paths: ROOT, CONFIGS, OVERLAYS, and the experiments/ folder itself
+on `sys.path` (for `from baselines import ipopt_joint`).
+
+Configs: `load(name, overlays, overrides, quick)` reads configs/NAME.toml (None: the built-in
+default) with overlays from configs/overlays/ (`R19_BUDGET`, `R19_TUNED`, `BATCH_TUNED`, ...,
+or a schedule of `SCHEDULES`), then a script's quick-mode settings (a partial config, a dict
+of sections) when quick mode is on, then `--set`-style overrides.
+
+Precision: `import jaxadmm` leaves JAX's float64 switch alone and `jaxadmm.solve` turns it on
+only around its own solve (`jaxadmm.app.build.precision`). A script that builds problems with
+`jaxadmm.app.build.from_config` and calls the team solvers (`jaxadmm.team.admm.solve`,
+`jaxadmm.team.joint.solve`, `jaxadmm.core.ilqr.solve`) itself calls `enable_x64()` once after
+its imports.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import statistics
+import sys
+import time
+
+EXPERIMENTS = pathlib.Path(__file__).resolve().parent
+ROOT = EXPERIMENTS.parent
+CONFIGS = ROOT / "configs"
+OVERLAYS = CONFIGS / "overlays"
+if str(EXPERIMENTS) not in sys.path:
+    sys.path.insert(0, str(EXPERIMENTS))
+
+# overlays (configs/overlays/*.toml)
+R19_BUDGET = OVERLAYS / "r19_budget.toml"  # 300 outer iterations, max|c| <= 1e-4
+R19_TUNED = OVERLAYS / "r19_tuned.toml"  # the tuned schedule with the team presolve
+BATCH_TUNED = OVERLAYS / "batch_tuned.toml"  # the batch experiments' schedule
+BATCH_CAPS = OVERLAYS / "batch_caps.toml"  # small inner caps for batched solves
+BENCH_FORMATIONS = OVERLAYS / "bench_formations.toml"  # experiments/bench.py's formations
+BATCH_PERTURBED = OVERLAYS / "batch_perturbed.toml"  # formations around the R19 ones
+
+# the two ADMM schedules of the R19 experiments: "report", the configs as published (mu0, phi,
+# tolerances of R19 section 3); "tuned", r19_tuned.toml; both with the same stopping budget
+SCHEDULES = {
+    "report": (R19_BUDGET,),
+    "tuned": (R19_BUDGET, R19_TUNED),
+}
+
+
+def config_path(name):
+    """configs/NAME.toml for a bare name; a path (a name with a folder or a .toml suffix)
+    and None (the built-in default) as they are."""
+    if name is None:
+        return None
+    path = pathlib.Path(name)
+    if path.suffix == ".toml" or len(path.parts) > 1:
+        return name
+    return CONFIGS / f"{name}.toml"
+
+
+def load(name=None, overlays=(), overrides=None, quick=None):
+    """jaxadmm.load_config(configs/NAME.toml, overrides, overlays + [quick]).
+
+    name: a config name (configs/NAME.toml), a path, or None (the built-in default);
+    overlays: overlay paths (or dicts of sections), in order; quick: a script's quick-mode
+    settings (a dict of sections) layered last, or None; overrides: 'section.key=value'
+    strings or {(section, key): value}, applied after every overlay.
+    """
+    import jaxadmm
+
+    layers = list(overlays) + ([quick] if quick else [])
+    return jaxadmm.load_config(config_path(name), overrides, layers)
+
+
+def enable_x64():
+    """64-bit floats on for this process (jax_enable_x64), for scripts that build float64
+    problems and call the team solvers themselves."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def median_time(fn, repeats):
+    """Call fn() once to warm up, then `repeats` times; -> (median seconds, last output).
+
+    Every call is timed up to `jax.block_until_ready` of its output.
+    """
+    import jax
+
+    out = jax.block_until_ready(fn())
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts), out
+
+
+def first_and_median(fn, args, repeats: int):
+    """fn(*args) once (compile and first call), then `repeats` more times, each up to
+    `jax.block_until_ready`. -> (last output, first call s, median s of the repeats)."""
+    import jax
+    import numpy as np
+
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    first_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return out, first_s, float(np.median(times))
+
+
+def loop_solves(configs, method="admm"):
+    """The single-problem ADMM solve, compiled once (as `jaxadmm.solve` compiles it), called on
+    each problem in turn. -> (per-problem dicts, compile time). Only the compiled calls are
+    timed (jaxadmm.solve would also re-trace and re-build each problem on the host)."""
+    import jax
+    import numpy as np
+
+    from jaxadmm.app import build
+    from jaxadmm.app import solve as solver
+    from jaxadmm.core.status import Status
+    from jaxadmm.team import admm
+
+    config = configs[0]
+    settings = solver.admm_settings(config)
+    static = solver.admm_static(config, method)
+    team, data, guess = build.from_config(config)
+    t0 = time.perf_counter()
+    compiled = admm.solve.lower(team, data, guess.UL, guess.UA, settings, **static).compile()
+    t_compile = time.perf_counter() - t0
+    out = []
+    for c in configs:
+        team_i, data, guess = build.from_config(c)
+        assert team_i == team
+        t0 = time.perf_counter()
+        sol = jax.block_until_ready(compiled(data, guess.UL, guess.UA, settings))
+        dt = time.perf_counter() - t0
+        out.append(
+            dict(
+                time_s=dt,
+                converged=int(sol.status) == Status.CONVERGED,
+                status=int(sol.status),
+                XA=np.asarray(sol.XA),
+                cost=float(sol.cost),
+                outer=int(sol.outer_iterations),
+            )
+        )
+    return out, t_compile
+
+
+def markdown_table(header, rows) -> str:
+    """A Markdown table: header, a list of column titles; rows, lists of cell strings."""
+    line = lambda cells: "| " + " | ".join(cells) + " |"
+    return "\n".join([line(header), "|" + "---|" * len(header)] + [line(cells) for cells in rows])
+
+
+def dump_rows(path, rows):
+    """Write result rows as JSON when a path is given (the scripts' --json option)."""
+    if path:
+        with open(path, "w") as f:
+            json.dump(rows, f, indent=2)

@@ -1,0 +1,77 @@
+"""Devices of a batch: which devices, how many lanes, and moving the lanes' arrays between
+the host and the devices.
+
+With K devices the lane count is rounded up to a multiple of K and the problem axis of every
+input is sharded over a 1-D `Mesh(devices, ("problems",))` with
+`NamedSharding(mesh, PartitionSpec("problems"))`; the settings are replicated. Over several
+hosts (after `jax.distributed.initialize`) the inputs are built with
+`jax.make_array_from_callback` and the outputs gathered with
+`multihost_utils.process_allgather`.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from jaxadmm.app.config import ConfigError
+
+MESH_AXIS = "problems"
+
+
+def resolve_devices(devices=None) -> list:
+    """None: all of jax.devices(); an int K: the first K; or a list of devices."""
+    avail = jax.devices()
+    if devices is None:
+        return list(avail)
+    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        if not 1 <= devices <= len(avail):
+            raise ConfigError(
+                f"--devices: must be between 1 and {len(avail)} (the devices "
+                f"JAX sees), got {devices}"
+            )
+        return list(avail[:devices])
+    devices = list(devices)
+    if not devices:
+        raise ConfigError("--devices: empty device list")
+    return devices
+
+
+def chunk_shape(num: int, chunk_size: int, num_devices: int) -> int:
+    """Problems per compiled call: min(chunk_size, num) rounded up to a multiple of K."""
+    c = min(int(chunk_size), int(num))
+    return -(-c // num_devices) * num_devices
+
+
+def stack(trees):
+    """Host pytrees -> one host pytree with a new leading (problem) axis."""
+    return jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *trees)
+
+
+def placer(devices):
+    """host pytree -> device pytree, the problem axis sharded over several devices (the
+    settings stay Python numbers, as in `solve.solve`: replicated, weakly typed)."""
+    if len(devices) == 1 and jax.process_count() == 1:
+        return lambda tree: jax.device_put(tree, devices[0])
+    mesh = jax.sharding.Mesh(np.array(devices), (MESH_AXIS,))
+    split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(MESH_AXIS))
+
+    def leaf(a):
+        a = np.asarray(a)
+        return jax.make_array_from_callback(a.shape, split, lambda idx: a[idx])
+
+    return lambda tree: jax.tree.map(leaf, tree)
+
+
+def to_host(tree):
+    """Device pytree -> NumPy pytree (gathered from every host when there are several)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(tree, tiled=True)
+    return jax.tree.map(np.asarray, tree)
+
+
+def lane(tree, j):
+    """Row j (or the rows of index array j) of every leaf of tree."""
+    return jax.tree.map(lambda a: a[j], tree)

@@ -1,0 +1,172 @@
+"""`solve_batch`: check the request, sample the problems, build the lanes' helpers and hand
+them to a scheduler; one `Solution` per problem comes back in a `BatchResult`."""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+
+import jax
+import numpy as np
+
+from jaxadmm.app import build
+from jaxadmm.app import solve as solver
+from jaxadmm.app.batch.devices import chunk_shape, placer, resolve_devices, stack
+from jaxadmm.app.batch.results import BatchResult
+from jaxadmm.app.batch.sampling import problem_configs, sample_formations
+from jaxadmm.app.batch.schedulers import SCHEDULERS, Lanes
+from jaxadmm.app.config import BATCH_SCHEDULERS, Config, ConfigError, from_dict
+
+
+def solve_batch(
+    config: Config,
+    num: int,
+    seed: int | None = None,
+    chunk_size: int | None = None,
+    devices=None,
+    progress: bool = True,
+    method: str | None = None,
+    scheduler: str | None = None,
+) -> BatchResult:
+    """Sample `num` formations (`sample_formations`) and solve them all with one compiled,
+    vmapped ADMM solve over `chunk_size` lanes, sharded over `devices` (package docstring).
+
+    chunk_size None: config.batch["chunk_size"] (default 64). seed None: config.batch["seed"].
+    method: "admm" or "admm-parallel" (default config.solver.method; the joint solver is not
+    batched). scheduler: "chunks", "refill" or "loop" (default config.batch["scheduler"]).
+    progress: a tqdm bar over the problems (on stderr).
+    Raises ConfigError (one line) for bad input before anything is compiled. Runs in the
+    precision of problem.dtype (`build.precision`).
+    """
+    with build.precision(config):
+        return _solve_batch(config, num, seed, chunk_size, devices, progress, method, scheduler)
+
+
+def _solve_batch(config, num, seed, chunk_size, devices, progress, method, scheduler):
+    t_build0 = time.perf_counter()
+    config = from_dict(config.to_dict(), config.source, config.name, config.overlays)
+    method = method or config.solver["method"]
+    if method not in ("admm", "admm-parallel"):
+        raise ConfigError(
+            f"{config.source}: solver.method: batches solve with admm or "
+            f"admm-parallel, got {method!r}"
+        )
+    scheduler = scheduler or config.batch["scheduler"]
+    if scheduler not in BATCH_SCHEDULERS:
+        raise ConfigError(
+            f"{config.source}: batch.scheduler: must be one of "
+            f"{', '.join(BATCH_SCHEDULERS)}, got {scheduler!r}"
+        )
+    chunk_size = config.batch["chunk_size"] if chunk_size is None else chunk_size
+    if (
+        not isinstance(chunk_size, (int, np.integer))
+        or isinstance(chunk_size, bool)
+        or chunk_size < 1
+    ):
+        raise ConfigError(
+            f"{config.source}: --chunk: must be a positive integer, got {chunk_size!r}"
+        )
+    devs = resolve_devices(devices)
+    if scheduler == "loop" and (len(devs) > 1 or jax.process_count() > 1):
+        raise ConfigError(
+            f"{config.source}: batch.scheduler: 'loop' runs on one device of "
+            f"one host; use 'chunks' or 'refill' to shard over {len(devs)}"
+        )
+    seed = config.batch["seed"] if seed is None else seed
+    samples = sample_formations(config, num, seed)
+    configs = problem_configs(config, samples)
+    C = chunk_shape(num, chunk_size, len(devs))
+    settings = solver.admm_settings(config)
+    static = solver.admm_static(config, method, progress=False)
+    team = build.from_config(configs[0])[0]
+    put = placer(devs)
+    clock = {"build": time.perf_counter() - t_build0, "compile": 0.0, "solve": 0.0}
+    compiled: dict = {}
+
+    def problem(i):
+        """Host inputs (data, UL0, UA0) of problem i."""
+        t, data, guess = build.from_config(configs[i])
+        if t != team:  # only numbers may differ between the problems of a batch
+            raise ConfigError(f"{config.source}: sampled problems differ in structure")
+        return data, np.asarray(guess.UL), np.asarray(guess.UA)
+
+    def group(idx):
+        """Device inputs of the problems idx, stacked and padded to C lanes by repeating the
+        last one."""
+        t0 = time.perf_counter()
+        idx = list(idx) + [idx[-1]] * (C - len(idx))
+        out = put(stack([problem(i) for i in idx]))
+        clock["build"] += time.perf_counter() - t0
+        return out
+
+    def call(fn, *args):
+        """Compile fn for args on its first use (timed apart), then run it (timed)."""
+        key = (id(fn), jax.tree.leaves(args)[0].shape)
+        if key not in compiled:
+            t0 = time.perf_counter()
+            compiled[key] = fn.lower(*args).compile()
+            clock["compile"] += time.perf_counter() - t0
+        fn = compiled[key]
+        t0 = time.perf_counter()
+        # XLA may lay out an output differently from how the compiled consumer expects it
+        # (replicated instead of split over the devices): move such arrays, without copies
+        # when they already agree
+        args = jax.tree.map(
+            lambda a, sh: (
+                jax.device_put(a, sh) if isinstance(a, jax.Array) and a.sharding != sh else a
+            ),
+            args,
+            fn.input_shardings[0],
+        )
+        out = jax.block_until_ready(fn(*args))
+        clock["solve"] += time.perf_counter() - t0
+        return out
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=num, desc="batch", unit="problem", leave=True)
+    lanes = Lanes(
+        team=team,
+        static=static,
+        settings=settings,
+        num=num,
+        width=C,
+        num_devices=len(devs),
+        refill_every=config.batch["refill_every"],
+        threads=config.batch["threads"] or os.cpu_count() or 1,
+        problem=problem,
+        group=group,
+        put=put,
+        call=call,
+        clock=clock,
+        precision=functools.partial(build.precision, config),
+        out=[None] * num,
+        bar=bar,
+    )
+    try:
+        lane_iterations = SCHEDULERS[scheduler](lanes)
+    finally:
+        if bar is not None:
+            bar.close()
+    share = clock["solve"] / num
+    results = [
+        solver.admm_solution(configs[i], method, lanes.out[i], share, clock["compile"])
+        for i in range(num)
+    ]
+    return BatchResult(
+        config=config,
+        method=method,
+        seed=int(seed),
+        samples=samples,
+        solutions=results,
+        compile_time_s=clock["compile"],
+        solve_time_s=clock["solve"],
+        build_time_s=clock["build"],
+        chunk_size=C,
+        devices=len(devs),
+        scheduler=scheduler,
+        lane_iterations=lane_iterations,
+    )

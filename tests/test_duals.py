@@ -1,0 +1,71 @@
+"""`team.duals`: the Duals layout (an equality and an inequality sub-tree), its updates and
+the agents' named slices."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from conftest import CONFIGS
+
+import jaxadmm
+from jaxadmm.app import build
+from jaxadmm.team import duals
+from jaxadmm.team import model as tm
+from jaxadmm.team.duals import Duals, Equalities, Inequalities
+
+b, N, nc, nx, na, nl = 2, 4, 3, 6, 2, 1
+
+
+def example(seed=0):
+    """Values of every documented shape, some leaves empty."""
+    keys = iter(jax.random.split(jax.random.PRNGKey(seed), 9))
+    r = lambda *shape: jax.random.normal(next(keys), shape)
+    eq = Equalities(r(b, N - 1, nc), r(b, 1), r(0), r(b, nx), r(b, N - 1, 0))
+    ineq = Inequalities(r(b, N - 1, na), r(b, 0), r(N - 1, nl), r(nl))
+    return Duals(eq, ineq)
+
+
+def test_max_violation_max_abs_and_dual_residual():
+    c = example()
+    e, h = c.eq, c.ineq
+    eq = max(float(jnp.max(jnp.abs(a), initial=0.0)) for a in e)
+    ineq = max(float(jnp.max(jnp.maximum(a, 0.0), initial=0.0)) for a in h)
+    assert float(duals.max_violation(c)) == max(eq, ineq)
+    every = np.concatenate([np.abs(np.ravel(a)) for a in jax.tree.leaves(c)])
+    assert float(duals.max_abs(c)) == every.max()
+    # the dual residual: equalities only, weighted by the penalties
+    mu = jax.tree.map(lambda a: 2.0 * jnp.ones_like(a), c)
+    c_half = jax.tree.map(jnp.zeros_like, c)
+    assert float(duals.dual_residual(mu, c, c_half)) == 2.0 * eq
+
+
+def test_update_multipliers_clips_equalities_and_projects_inequalities():
+    c = example(1)
+    lam = jax.tree.map(jnp.zeros_like, c)
+    mu = jax.tree.map(lambda a: 10.0 * jnp.ones_like(a), c)
+    new = duals.update_multipliers(lam, mu, c, lambda_max=5.0)
+    assert isinstance(new, Duals) and isinstance(new.eq, Equalities)
+    for a, v in zip(new.eq, c.eq):
+        np.testing.assert_array_equal(a, jnp.clip(10.0 * v, -5.0, 5.0))
+    for a, v in zip(new.ineq, c.ineq):
+        np.testing.assert_array_equal(a, jnp.clip(10.0 * v, 0.0, 5.0))
+
+
+def test_agent_slices_have_named_fields():
+    c = example(2)
+    a = duals.agent_duals(c)
+    assert a.stage is c.eq.stage and a.terminal is c.eq.terminal
+    assert a.goal is c.eq.goal_agents and a.copies is c.eq.copies
+    assert a.ineq is c.ineq.agents and a.ineq_N is c.ineq.agents_N
+    one = jax.tree.map(lambda x: x[1], a)
+    assert one.stage.shape == (N - 1, nc) and one.terminal.shape == (1,)
+
+
+def test_team_constraint_values_have_the_documented_shapes():
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", ["problem.knots=5"])
+    team, data, guess = build.from_config(config)
+    XL, XA = tm.simulate(team, data, guess.UL, guess.UA)
+    c = duals.constraint_values(team, data, XL, guess.UL, XA, guess.UA)
+    b, n = team.num_agents, 5
+    assert c.eq.stage.shape[:2] == (b, n - 1) and c.eq.terminal.shape == (b, 1)
+    assert c.eq.goal_agents.shape[0] == b and c.eq.copies.shape == (b, n - 1, 0)
+    assert c.ineq.agents.shape[:2] == (b, n - 1) and c.ineq.load.shape[0] == n - 1
