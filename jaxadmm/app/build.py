@@ -10,6 +10,7 @@ import numpy as np
 
 from jaxadmm.app.config import body_models
 from jaxadmm.core import costs
+from jaxadmm.core.arrays import host_array, host_stack
 from jaxadmm.models import (
     Quadrotor,
     default_gravity,
@@ -146,7 +147,7 @@ def from_config(config):
         ]
     else:
         plist = [point_mass_params(d, m, 1, tuple(gravity), None, dtype) for m in masses]
-    agent_params = jax.tree.map(lambda *a: jnp.stack(a), *plist)
+    agent_params = jax.tree.map(lambda *a: host_stack(a), *plist)
 
     # hover trim (controls and quadrotor attitudes holding every body still)
     hover = None
@@ -205,20 +206,22 @@ def from_config(config):
         )
         for i, xg in enumerate(xgA)
     ]
-    agent_cost = jax.tree.map(lambda *a: jnp.stack(a), *agent_costs)
+    agent_cost = jax.tree.map(lambda *a: host_stack(a), *agent_costs)
 
-    dt_arr = jnp.asarray(dt, dtype)
+    dt_arr = host_array(dt, dtype)
     data = TeamData(
-        load=BodyData(load_params, load_cost, dt_arr, jnp.zeros((N - 1, team.load.nw), dtype)),
+        load=BodyData(
+            load_params, load_cost, dt_arr, host_array(np.zeros((N - 1, team.load.nw)), dtype)
+        ),
         agents=BodyData(
             agent_params,
             agent_cost,
-            jnp.full((b,), dt, dtype),
-            jnp.zeros((b, N - 1, agent.nw), dtype),
+            host_array(np.full((b,), dt), dtype),
+            host_array(np.zeros((b, N - 1, agent.nw)), dtype),
         ),
-        cable_length=jnp.asarray(lengths, dtype),
-        x0_load=jnp.asarray(x0L, dtype),
-        x0_agents=jnp.asarray(x0A, dtype),
+        cable_length=host_array(lengths, dtype),
+        x0_load=host_array(x0L, dtype),
+        x0_agents=host_array(x0A, dtype),
         env=environment_from_config(config, dtype),
     )
     if so["initial_guess"] == "trim":
@@ -236,7 +239,7 @@ def from_config(config):
             so["initial_control"],
             so["seed"],
         )
-    return team, data, Guess(jnp.asarray(guess.UL, dtype), jnp.asarray(guess.UA, dtype))
+    return team, data, Guess(host_array(guess.UL, dtype), host_array(guess.UA, dtype))
 
 
 def initial_guess(

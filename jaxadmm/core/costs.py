@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxadmm.core import quaternion
+from jaxadmm.core.arrays import host_array
 
 
 class QuadraticCost(NamedTuple):
@@ -83,21 +84,23 @@ def quadratic_cost(
     (then the quaternion, if any, is compared component-wise like any other state).
     waypoint: (N, p), waypoint_weight: (N,) w_k ≥ 0, both or neither.
     """
-    x_ref = jnp.asarray(x_ref, dtype=dtype)
-    u_ref = jnp.asarray(u_ref, dtype=dtype)
+    x_ref = host_array(x_ref, dtype)
+    u_ref = host_array(u_ref, dtype)
     ne = error_dim(x_ref.shape[-1], quaternion_start)
     nu = u_ref.shape[-1]
-    sqrt = lambda W, n: jnp.asarray(matrix_sqrt(weight_matrix(W, n, x_ref.dtype)))
+    sqrt = lambda W, n: host_array(matrix_sqrt(weight_matrix(W, n, x_ref.dtype)), x_ref.dtype)
     return QuadraticCost(
         Q_sqrt=sqrt(Q, ne),
         R_sqrt=sqrt(R, nu),
         Qf_sqrt=sqrt(Qf, ne),
         x_ref=x_ref,
         u_ref=u_ref,
-        waypoint=None if waypoint is None else jnp.asarray(waypoint, dtype=x_ref.dtype),
+        waypoint=None if waypoint is None else host_array(waypoint, x_ref.dtype),
         waypoint_sqrt_weight=None
         if waypoint is None
-        else jnp.asarray(np.sqrt(np.asarray(waypoint_weight, dtype=np.dtype(x_ref.dtype)))),
+        else host_array(
+            np.sqrt(np.asarray(waypoint_weight, dtype=np.dtype(x_ref.dtype))), x_ref.dtype
+        ),
     )
 
 

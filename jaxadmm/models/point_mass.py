@@ -13,6 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxadmm.core.arrays import host_array
 from jaxadmm.models.base import Body
 
 
@@ -34,7 +35,7 @@ def point_mass_params(
 ) -> PointMassParams:
     gravity = default_gravity(dim) if gravity is None else gravity
     cable_mask = [1.0] * num_cables if cable_mask is None else cable_mask
-    a = lambda v: jnp.asarray(v, dtype=dtype)
+    a = lambda v: host_array(v, dtype)
     return PointMassParams(a(mass), a(gravity), a(cable_mask))
 
 

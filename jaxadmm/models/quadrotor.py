@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxadmm.core import quaternion
+from jaxadmm.core.arrays import host_array
 from jaxadmm.models.base import Body
 
 
@@ -44,7 +45,7 @@ def quadrotor_params(
     dtype=None,
 ) -> QuadrotorParams:
     """The R19 quadrotor by default (mass 0.5 kg)."""
-    a = lambda v: jnp.asarray(v, dtype=dtype)
+    a = lambda v: host_array(v, dtype)
     return QuadrotorParams(a(mass), a(inertia), a(arm_length), a(km), a(gravity), a([1.0]))
 
 

@@ -24,6 +24,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from jaxadmm.core.arrays import host_array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,8 +74,8 @@ def environment(
     load_clearance=0.0,
     dtype=None,
 ) -> Environment:
-    a = lambda v: jnp.asarray(v, dtype=dtype)
-    rows = lambda v: jnp.asarray(v, dtype=dtype).reshape(-1, 3)
+    a = lambda v: host_array(v, dtype)
+    rows = lambda v: host_array(np.reshape(v, (-1, 3)), dtype)
     return Environment(
         a(thrust_min),
         a(thrust_max),

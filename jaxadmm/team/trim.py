@@ -121,11 +121,37 @@ def hover_trim(
     tolerance=1e-12,
     max_iterations=50,
 ) -> Trim:
-    """Solve r(θ) = 0 from the static estimate (float64, NumPy in, NumPy out).
+    """Solve r(θ) = 0 from the static estimate (float64 whatever the caller's precision,
+    NumPy in, NumPy out).
 
     agent_params: stacked agent parameters (b leading); offsets: (b, d) agent minus load
     positions (the load at the origin).
     """
+    with jax.enable_x64(True):
+        return _hover_trim(
+            team,
+            agent_params,
+            load_params,
+            offsets,
+            agent_masses,
+            load_mass,
+            gravity,
+            tolerance,
+            max_iterations,
+        )
+
+
+def _hover_trim(
+    team,
+    agent_params,
+    load_params,
+    offsets,
+    agent_masses,
+    load_mass,
+    gravity,
+    tolerance,
+    max_iterations,
+) -> Trim:
     f64 = lambda t: jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), t)
     ap, lp = f64(agent_params), f64(load_params)
     positions = jnp.asarray(offsets, jnp.float64)
