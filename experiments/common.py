@@ -26,6 +26,7 @@ import statistics
 import sys
 import time
 
+PYTHON = sys.executable  # the interpreter running the experiment (for child processes)
 EXPERIMENTS = pathlib.Path(__file__).resolve().parent
 ROOT = EXPERIMENTS.parent
 CONFIGS = ROOT / "configs"

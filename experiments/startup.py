@@ -21,7 +21,6 @@ import os
 import shutil
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 
@@ -50,7 +49,7 @@ def timed(cmd, env) -> float:
 def run_cli(config, out, env, extra) -> tuple[float, float]:
     """One `jaxadmm solve`: (wall seconds, summary.json compile_time_s)."""
     shutil.rmtree(out, ignore_errors=True)
-    cmd = [sys.executable, "-m", "jaxadmm", "solve", *([config] if config else [])]
+    cmd = [common.PYTHON, "-m", "jaxadmm", "solve", *([config] if config else [])]
     wall = timed(cmd + ["--out", out, "--quiet", "--force", *extra], env)
     with open(os.path.join(out, "summary.json")) as f:
         return wall, json.load(f)["compile_time_s"]
@@ -79,7 +78,7 @@ def main(argv=None):
     rows = []
     try:
         for label, code in (("import jax", "import jax"), ("import jaxadmm", "import jaxadmm")):
-            walls = [timed([sys.executable, "-c", code], env) for _ in range(repeats)]
+            walls = [timed([common.PYTHON, "-c", code], env) for _ in range(repeats)]
             rows.append(dict(run=label, wall_s=statistics.median(walls), compile_s=None))
         off = dict(env, JAXADMM_NO_CACHE="1")
         wall, comp = run_cli(config, out, off, extra)

@@ -410,6 +410,7 @@ def test_summary_from_solution_fields(tmp_path):
         "load_start",
         "load_goal",
         "model",
+        "cables",
         "config",
         "overlays",
         "obstacles",

@@ -109,6 +109,17 @@ def print_history(sol) -> None:
         )
 
 
+def cable_line(cables: dict) -> str:
+    """One line on whether the plan's cables can be flown (summary.json's "cables")."""
+    pull, ratio = cables["min_tension_n"], cables["max_off_axis_ratio"]
+    if cables["realizable"]:
+        return f"cables: every cable pulls along itself (least tension {pull:.3g} N)"
+    return (
+        f"cables: relaxed cable forces, not flyable (least pull {pull:.3g} N, off-axis part up "
+        f"to {ratio:.3g}x the pull)"
+    )
+
+
 def cmd_solve(args) -> int:
     from jaxadmm.app import results as io
     from jaxadmm.app.cache import enable_compilation_cache
@@ -153,6 +164,7 @@ def cmd_solve(args) -> int:
         f"  status {sol.status}; outer iterations {sol.outer_iterations}; cost {sol.cost:.6f};"
         f" max|c| {sol.max_violation:.2e}; cable length error {sol.max_cable_length_error_m:.2e}"
         f" m\n  compile {sol.compile_time_s:.2f} s, solve {sol.solve_time_s * 1e3:.1f} ms"
+        f"\n  {cable_line(sol.summary()['cables'])}"
         f"\n  wrote {out}/ (result.npz, summary.json, trajectories.png, violation.png)",
         flush=True,
     )

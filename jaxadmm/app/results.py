@@ -45,6 +45,7 @@ ARRAY_NDIMS = {
     "cost_history": 1,
 }
 REQUIRED_ARRAYS = tuple(ARRAY_NDIMS)
+TRAJECTORY_ARRAYS = ("load_states", "load_controls", "agent_states", "agent_controls")
 # arrays a run may have (tensions: written by other tools; the viewer draws them)
 OPTIONAL_ARRAYS = ("iterate_load_states", "iterate_agent_states", "tensions")
 # the optional per-outer-iteration histories, stored as f"{key}_history"
@@ -189,7 +190,11 @@ def summary(solution) -> dict:
     config = getattr(solution, "config", None)
     if config is None:
         return solution.summary()
+    from jaxadmm.app import verify  # the models (JAX): imported only when a summary is built
+
     d = solution.load_states.shape[1] // 2
+    model = model_summary(config)
+    arrays = {k: getattr(solution, k) for k in TRAJECTORY_ARRAYS}
     return {
         "status": solution.status,
         "converged": solution.converged,
@@ -202,7 +207,8 @@ def summary(solution) -> dict:
         "max_cable_length_error_m": solution.max_cable_length_error_m,
         "load_start": solution.load_states[0, :d].tolist(),
         "load_goal": config.load_goal(start=solution.load_states[0, :d]).tolist(),
-        "model": model_summary(config),
+        "model": model,
+        "cables": verify.check_cables(arrays, model),
         "config": config.name,
         "overlays": list(config.overlays),
         "obstacles": obstacle_summary(config),

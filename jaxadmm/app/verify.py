@@ -70,3 +70,54 @@ def check_limits(solution, tolerance: float = 1e-3) -> dict:
         items["load_goal"] = float(np.max(np.abs(XL[-1, :d] - goal)))
     worst = max(items.values(), default=0.0)
     return {"ok": bool(worst <= tolerance), "worst": worst, "items": items}
+
+
+def check_cables(arrays: dict, model: dict, tolerance: float = 1e-3) -> dict:
+    """Whether an exported plan's cable forces can be flown, from the result arrays alone.
+
+    A cable (or a massless rod between ball joints) pulls along itself only: the force of cable
+    i on the load is γ_i e_i with γ_i ≥ 0 and e_i the unit vector from the load to agent i, and
+    on agent i it is −γ_i e_i. arrays: load_states (N, 2d), load_controls (N-1, nuL),
+    agent_states (b, N, nx), agent_controls (b, N-1, nu) (result.npz); model: summary.json's
+    "model" block (dim, agent, cable_model, load_cable_mask). At every stage knot k and cable
+    i, with e_i,k from the positions at knot k:
+
+    - force model: each side's force f (the load's columns of cable i, the agent's cable
+      input) splits into the pull along the cable p = f·(±e) and the off-axis part
+      q = ‖f − (f·e)e‖; the load's side is skipped for a cable masked off the load;
+    - tension model: the pulls are the tensions themselves and q = 0.
+
+    -> {"min_tension_n": least pull over knots, cables and sides (negative: a push),
+    "max_off_axis_ratio": largest q / max(|p|, 1e-9), "realizable": both within tolerance
+    (min_tension_n ≥ −tolerance, max_off_axis_ratio ≤ tolerance), "tolerance": tolerance}.
+    """
+    d, cable_model = model["dim"], model["cable_model"]
+    XL, UL = np.asarray(arrays["load_states"]), np.asarray(arrays["load_controls"])
+    XA, UA = np.asarray(arrays["agent_states"]), np.asarray(arrays["agent_controls"])
+    b, n = XA.shape[0], UL.shape[0]
+    n_act = body_models(dict(model, num_agents=b))["agent"].n_act  # rotors or forces first
+    mask = np.asarray(model.get("load_cable_mask", [1.0] * b)) != 0
+    if cable_model == "tension":
+        pulls = [UA[:, :, n_act]] + [UL[:, i] for i in range(b) if mask[i]]
+        least = min(float(np.min(p)) for p in pulls)
+        ratio = 0.0
+    else:
+        delta = XA[:, :n, :d] - XL[None, :n, :d]  # (b, n, d) load -> agent
+        e = delta / np.maximum(np.linalg.norm(delta, axis=-1, keepdims=True), 1e-12)
+        sides = [(UA[:, :, n_act : n_act + d], -e)]  # on the agent: pulled toward the load
+        load_f = UL.reshape(n, b, d).transpose(1, 0, 2)
+        sides.append((load_f[mask], e[mask]))  # on the load: pulled toward the agent
+        least, ratio = np.inf, 0.0
+        for f, direction in sides:
+            if f.size == 0:
+                continue
+            along = np.sum(f * direction, axis=-1)
+            off = np.linalg.norm(f - along[..., None] * direction, axis=-1)
+            least = min(least, float(np.min(along)))
+            ratio = max(ratio, float(np.max(off / np.maximum(np.abs(along), 1e-9))))
+    return {
+        "min_tension_n": least,
+        "max_off_axis_ratio": ratio,
+        "realizable": bool(least >= -tolerance and ratio <= tolerance),
+        "tolerance": tolerance,
+    }

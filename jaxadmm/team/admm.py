@@ -24,8 +24,9 @@ Stop when both are below their tolerances. Inner solves are warm-started and cap
 the first outer iteration may have a larger cap. The outer loop is `core.loop`'s (one
 `lax.while_loop`, preallocated histories, the status, non-finite iterations), over the pieces
 `init` -> `step` (while `running`) -> `finish`, which callers may also drive one outer
-iteration at a time (`batch.py`'s refill scheduler). Progress: `solve(..., progress=fn)`
-calls fn on the host after every outer iteration (a host callback compiled in only then).
+iteration at a time (the refill scheduler of `jaxadmm.app.batch.schedulers`). Progress:
+`solve(..., progress=fn)` calls fn on the host after every outer iteration (a host callback
+compiled in only then).
 
 Local constraints of each body (`environment.py`: thrust, floor, ceiling, obstacles, taut
 cables, separation against the other agents' previous trajectories) are inequality terms of

@@ -15,6 +15,7 @@ steps (the system is underdetermined for b > 3: the smallest change of the estim
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -110,6 +111,18 @@ def static_estimate(team, agent_masses, load_mass, offsets, gravity):
     return np.concatenate(rows)
 
 
+def _in_float64(fn):
+    """Run fn with 64-bit floats on, whatever the caller's precision."""
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with jax.enable_x64(True):
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
+@_in_float64
 def hover_trim(
     team,
     agent_params,
@@ -127,31 +140,6 @@ def hover_trim(
     agent_params: stacked agent parameters (b leading); offsets: (b, d) agent minus load
     positions (the load at the origin).
     """
-    with jax.enable_x64(True):
-        return _hover_trim(
-            team,
-            agent_params,
-            load_params,
-            offsets,
-            agent_masses,
-            load_mass,
-            gravity,
-            tolerance,
-            max_iterations,
-        )
-
-
-def _hover_trim(
-    team,
-    agent_params,
-    load_params,
-    offsets,
-    agent_masses,
-    load_mass,
-    gravity,
-    tolerance,
-    max_iterations,
-) -> Trim:
     f64 = lambda t: jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), t)
     ap, lp = f64(agent_params), f64(load_params)
     positions = jnp.asarray(offsets, jnp.float64)

@@ -76,6 +76,7 @@ class BatchResult:
             "problems": problems,
             "num_problems": self.num_problems,
             "num_converged": self.num_converged,
+            "num_realizable": sum(bool(e["cables"]["realizable"]) for e in problems),
             "success_rate": self.success_rate,
             "solve_time_s": self.solve_time_s,
             "problems_per_second": self.problems_per_second,
