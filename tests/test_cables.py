@@ -84,3 +84,22 @@ def test_summary_reports_what_the_exported_arrays_show(tmp_path):
         "realizable",
         "tolerance",
     }
+
+
+def test_exported_tensions_colour_the_viewer(tmp_path):
+    """result.npz carries each cable's pull, (b, N-1), which the viewer loads; for the tension
+    model it is the load's tension input."""
+    from jaxadmm.viewer import load_run
+
+    config = jaxadmm.load_config(
+        CONFIGS / "r19_3di_3d.toml",
+        ["problem.knots=5", "solver.max_outer_iterations=5", "problem.cable_model=tension"],
+    )
+    out = jaxadmm.save(jaxadmm.solve(config), tmp_path / "run", figures=False)
+    arrays, summary = jaxadmm.load_result(out)
+    assert arrays["tensions"].shape == (3, 4)
+    np.testing.assert_array_equal(arrays["tensions"], arrays["load_controls"].T)
+    np.testing.assert_array_equal(load_run(out).tensions, arrays["tensions"])
+    assert summary["cables"]["min_tension_n"] == pytest.approx(
+        min(arrays["tensions"].min(), arrays["agent_controls"][..., 3].min())
+    )

@@ -394,8 +394,13 @@ def test_summary_from_solution_fields(tmp_path):
         compile_time_s=2.0,
         config=config,
     )
-    keep = ("t", "load_states", "load_controls", "agent_states", "agent_controls", "history")
-    sol = solve.Solution(**fields, **{k: getattr(s, k) for k in keep})
+    keep = ("t", "load_states", "history")
+    shaped = dict(  # 3 quadrotors with tension cables: 13 states, 4 rotors + 1 tension
+        load_controls=np.full((N - 1, b), 0.5),
+        agent_states=np.full((b, N, 13), 0.5),
+        agent_controls=np.full((b, N - 1, 5), 0.5),
+    )
+    sol = solve.Solution(**fields, **shaped, **{k: getattr(s, k) for k in keep})
     out = io.summary(sol)
     assert list(out) == [
         "status",

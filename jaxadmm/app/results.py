@@ -46,7 +46,8 @@ ARRAY_NDIMS = {
 }
 REQUIRED_ARRAYS = tuple(ARRAY_NDIMS)
 TRAJECTORY_ARRAYS = ("load_states", "load_controls", "agent_states", "agent_controls")
-# arrays a run may have (tensions: written by other tools; the viewer draws them)
+# arrays a run may have (tensions: each cable's pull along itself, (b, N-1); the viewer
+# colours the cables by it)
 OPTIONAL_ARRAYS = ("iterate_load_states", "iterate_agent_states", "tensions")
 # the optional per-outer-iteration histories, stored as f"{key}_history"
 HISTORY_KEYS = (
@@ -179,6 +180,11 @@ def result_arrays(solution) -> dict:
             arrays[f"{key}_history"] = h[key]
     if solution.iterates is not None:
         arrays["iterate_load_states"], arrays["iterate_agent_states"] = solution.iterates
+    config = getattr(solution, "config", None)
+    if config is not None:  # each cable's pull along itself, (b, N-1) (the viewer colours by it)
+        from jaxadmm.app import verify
+
+        arrays["tensions"] = verify.cable_tensions(arrays, model_summary(config))
     return arrays
 
 

@@ -72,49 +72,61 @@ def check_limits(solution, tolerance: float = 1e-3) -> dict:
     return {"ok": bool(worst <= tolerance), "worst": worst, "items": items}
 
 
-def check_cables(arrays: dict, model: dict, tolerance: float = 1e-3) -> dict:
-    """Whether an exported plan's cable forces can be flown, from the result arrays alone.
+def cable_forces(arrays: dict, model: dict):
+    """Each cable's pull along itself and its off-axis force at every stage knot, on both
+    ends, from the result arrays alone.
 
     A cable (or a massless rod between ball joints) pulls along itself only: the force of cable
     i on the load is γ_i e_i with γ_i ≥ 0 and e_i the unit vector from the load to agent i, and
     on agent i it is −γ_i e_i. arrays: load_states (N, 2d), load_controls (N-1, nuL),
     agent_states (b, N, nx), agent_controls (b, N-1, nu) (result.npz); model: summary.json's
-    "model" block (dim, agent, cable_model, load_cable_mask). At every stage knot k and cable
-    i, with e_i,k from the positions at knot k:
+    "model" block (dim, agent, cable_model, load_cable_mask). With e_i,k from the positions
+    at knot k, each end's force f (force model: the load's columns of cable i, the agent's
+    cable input) splits into the pull p = f·(±e) and the off-axis part q = ‖f − (f·e)e‖; in
+    the tension model the pulls are the tensions and q = 0.
 
-    - force model: each side's force f (the load's columns of cable i, the agent's cable
-      input) splits into the pull along the cable p = f·(±e) and the off-axis part
-      q = ‖f − (f·e)e‖; the load's side is skipped for a cable masked off the load;
-    - tension model: the pulls are the tensions themselves and q = 0.
-
-    -> {"min_tension_n": least pull over knots, cables and sides (negative: a push),
-    "max_off_axis_ratio": largest q / max(|p|, 1e-9), "realizable": both within tolerance
-    (min_tension_n ≥ −tolerance, max_off_axis_ratio ≤ tolerance), "tolerance": tolerance}.
+    -> pull (2, b, N-1) and off (2, b, N-1), index 0 the agents' ends, 1 the load's; on_load:
+    (b,) whether cable i acts on the load (`load_cable_mask`).
     """
-    d, cable_model = model["dim"], model["cable_model"]
+    d = model["dim"]
     XL, UL = np.asarray(arrays["load_states"]), np.asarray(arrays["load_controls"])
     XA, UA = np.asarray(arrays["agent_states"]), np.asarray(arrays["agent_controls"])
     b, n = XA.shape[0], UL.shape[0]
     n_act = body_models(dict(model, num_agents=b))["agent"].n_act  # rotors or forces first
-    mask = np.asarray(model.get("load_cable_mask", [1.0] * b)) != 0
-    if cable_model == "tension":
-        pulls = [UA[:, :, n_act]] + [UL[:, i] for i in range(b) if mask[i]]
-        least = min(float(np.min(p)) for p in pulls)
-        ratio = 0.0
-    else:
-        delta = XA[:, :n, :d] - XL[None, :n, :d]  # (b, n, d) load -> agent
-        e = delta / np.maximum(np.linalg.norm(delta, axis=-1, keepdims=True), 1e-12)
-        sides = [(UA[:, :, n_act : n_act + d], -e)]  # on the agent: pulled toward the load
-        load_f = UL.reshape(n, b, d).transpose(1, 0, 2)
-        sides.append((load_f[mask], e[mask]))  # on the load: pulled toward the agent
-        least, ratio = np.inf, 0.0
-        for f, direction in sides:
-            if f.size == 0:
-                continue
-            along = np.sum(f * direction, axis=-1)
-            off = np.linalg.norm(f - along[..., None] * direction, axis=-1)
-            least = min(least, float(np.min(along)))
-            ratio = max(ratio, float(np.max(off / np.maximum(np.abs(along), 1e-9))))
+    on_load = np.asarray(model.get("load_cable_mask", [1.0] * b)) != 0
+    if model["cable_model"] == "tension":
+        pull = np.stack([UA[:, :, n_act], UL.T])
+        return pull, np.zeros_like(pull), on_load
+    delta = XA[:, :n, :d] - XL[None, :n, :d]  # (b, n, d) load -> agent
+    e = delta / np.maximum(np.linalg.norm(delta, axis=-1, keepdims=True), 1e-12)
+    forces = np.stack([UA[:, :, n_act : n_act + d], UL.reshape(n, b, d).transpose(1, 0, 2)])
+    direction = np.stack([-e, e])  # an agent is pulled toward the load, the load toward it
+    pull = np.sum(forces * direction, axis=-1)
+    off = np.linalg.norm(forces - pull[..., None] * direction, axis=-1)
+    return pull, off, on_load
+
+
+def cable_tensions(arrays: dict, model: dict) -> np.ndarray:
+    """The pull along each cable at its load end (its agent end for a cable that does not
+    act on the load) per stage knot: (b, N-1) newtons (negative: a push). See
+    `cable_forces`."""
+    pull, _, on_load = cable_forces(arrays, model)
+    return np.where(on_load[:, None], pull[1], pull[0])
+
+
+def check_cables(arrays: dict, model: dict, tolerance: float = 1e-3) -> dict:
+    """Whether an exported plan's cable forces can be flown (`cable_forces`; the load's end of
+    a cable masked off the load is skipped).
+
+    -> {"min_tension_n": least pull over knots, cables and ends (negative: a push),
+    "max_off_axis_ratio": largest q / max(|p|, 1e-9), "realizable": both within tolerance
+    (min_tension_n ≥ −tolerance, max_off_axis_ratio ≤ tolerance), "tolerance": tolerance}.
+    """
+    pull, off, on_load = cable_forces(arrays, model)
+    keep = np.stack([np.ones_like(on_load), on_load])[..., None] & np.ones(pull.shape, bool)
+    least = float(np.min(pull[keep])) if keep.any() else 0.0
+    ratio = off[keep] / np.maximum(np.abs(pull[keep]), 1e-9)
+    ratio = float(np.max(ratio)) if ratio.size else 0.0
     return {
         "min_tension_n": least,
         "max_off_axis_ratio": ratio,
