@@ -430,3 +430,23 @@ def test_summary_from_solution_fields(tmp_path):
     assert all(v is not None and v is not False for v in out["limits"].values())
     io.save(sol, tmp_path / "run", figures=False)
     assert io.load_result(tmp_path / "run")[1] == json.loads(io._json_bytes(out))
+
+
+def test_format_layouts_match_the_models():
+    """The result format's state layouts (which the viewer reads) are the models' own."""
+    import jax.numpy as jnp
+
+    from jaxadmm.models import Quadrotor, double_integrator
+    from jaxadmm.models.body_problem import BodyProblem
+
+    quad = Quadrotor()
+    assert io.agent_state_width("quadrotor", 3) == io.QUADROTOR_STATE_WIDTH == quad.nx
+    q0 = BodyProblem(quad, "rk3", True).quaternion_start
+    assert io.QUATERNION == slice(q0, q0 + 4)
+    x = jnp.arange(1.0, quad.nx + 1.0)
+    np.testing.assert_allclose(  # normalize touches exactly the quaternion block
+        np.delete(np.asarray(quad.normalize(x)), np.r_[io.QUATERNION]),
+        np.delete(np.asarray(x), np.r_[io.QUATERNION]),
+    )
+    for d in (2, 3):
+        assert io.agent_state_width("double_integrator", d) == double_integrator(d, "force").nx

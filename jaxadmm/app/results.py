@@ -62,6 +62,17 @@ HISTORY_KEYS = (
 REQUIRED_SUMMARY_KEYS = ("status", "model")
 REQUIRED_MODEL_KEYS = ("dim", "agent", "num_agents")
 AGENT_KINDS = ("quadrotor", "double_integrator")
+# agent_states rows: a quadrotor's [r (3), q (4, w x y z), v (3), ω (3)], a double
+# integrator's [p (d), v (d)] (the layouts of jaxadmm.models, which tests check them against)
+QUADROTOR_STATE_WIDTH = 13
+QUATERNION = slice(3, 7)
+
+
+def agent_state_width(agent: str, dim: int) -> int:
+    """nx of agent_states for an agent kind and dimension."""
+    return QUADROTOR_STATE_WIDTH if agent == "quadrotor" else 2 * dim
+
+
 OBSTACLE_FIELDS = {
     "vertical_cylinder": ("x", "y", "radius"),
     "horizontal_cylinder": ("x", "z", "radius"),

@@ -51,6 +51,11 @@ class Body:
         raise NotImplementedError
 
     @property
+    def velocity_start(self) -> int:
+        """Index of the first velocity-like state (the linear velocity, then any rates)."""
+        raise NotImplementedError
+
+    @property
     def n_cable(self) -> int:
         """Width of the cable part of the control."""
         per_cable = self.dim if self.cable_model == "force" else 1

@@ -53,8 +53,12 @@ class PointMass(Body):
     def n_act(self) -> int:
         return self.dim if self.actuated else 0
 
+    @property
+    def velocity_start(self) -> int:
+        return self.dim
+
     def velocity_mask(self):
-        return jnp.arange(2 * self.dim) >= self.dim
+        return jnp.arange(2 * self.dim) >= self.velocity_start
 
     def derivative(self, params, x, u_act, f_ext):
         d = self.dim

@@ -63,8 +63,12 @@ class Quadrotor(Body):
     def n_act(self) -> int:
         return 4
 
+    @property
+    def velocity_start(self) -> int:
+        return 7  # after r (3) and q (4)
+
     def velocity_mask(self):
-        return jnp.arange(13) >= 7
+        return jnp.arange(self.nx) >= self.velocity_start
 
     def derivative(self, params, x, u_act, f_ext):
         q, v, omega = x[3:7], x[7:10], x[10:13]

@@ -103,8 +103,9 @@ def carried_agents(team: tm.Team, d: LoadAloneData, x_load, u_load, level: bool 
             thrust = F[:, 2]
         else:
             thrust = jnp.sqrt(jnp.sum(F**2, axis=1) + 1e-12)
-        act = jnp.broadcast_to(thrust[:, None] / 4, (b, 4))
-        v0 = 7
+        n = t.agent.n_act  # rotors, each carrying an equal share
+        act = jnp.broadcast_to(thrust[:, None] / n, (b, n))
+        v0 = t.agent.velocity_start
     else:
         act, v0 = F, dim
     xa = d.agents.x0.at[:, :dim].set(x_load[None, :dim] + d.offsets)

@@ -74,7 +74,8 @@ def _residual(team, agent_params, load_params, positions, load_position, theta):
 
     def agent_state(p, t):
         if quad:
-            return jnp.concatenate([p, tilt_quaternion(t), jnp.zeros(6, theta.dtype)])
+            rest = team.agent.nx - team.agent.velocity_start  # v and ω at rest
+            return jnp.concatenate([p, tilt_quaternion(t), jnp.zeros(rest, theta.dtype)])
         return jnp.concatenate([p, zeros])
 
     XA = jax.vmap(agent_state)(positions, tilt if quad else jnp.zeros((b, 0)))
@@ -85,7 +86,7 @@ def _residual(team, agent_params, load_params, positions, load_position, theta):
     )
     fa = jax.vmap(lambda p, x, u: team.agent.continuous(p, x, u, w_agent))(agent_params, XA, UA)
     fl = team.load.continuous(load_params, xl, UL, w_load)
-    acc = fa[:, 7:] if quad else fa[:, d:]
+    acc = fa[:, team.agent.velocity_start :]
     return jnp.concatenate([fl[d:], acc.reshape(-1)])
 
 
@@ -106,7 +107,8 @@ def static_estimate(team, agent_masses, load_mass, offsets, gravity):
     rows = []
     for i in range(b):
         lift = agent_masses[i] * g + tensions[i] * (dirs[i] @ up)
-        act = np.full(4, lift / 4) if quad else lift * up
+        n = team.agent.n_act
+        act = np.full(n, lift / n) if quad else lift * up
         rows.append(np.concatenate([act, np.zeros(n_tilt), [tensions[i]]]))
     return np.concatenate(rows)
 

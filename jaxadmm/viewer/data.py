@@ -171,7 +171,7 @@ def _check_arrays(arrays: dict[str, np.ndarray], summary: dict[str, Any], where:
     if t.ndim != 1 or t.shape[0] < 2:
         shape_error("t", "(N,) with N >= 2")
     n = t.shape[0]
-    nx = 13 if model["agent"] == "quadrotor" else 2 * d
+    nx = fmt.agent_state_width(model["agent"], d)
     expected = {
         "load_states": ((n, 2 * d), f"(N, 2d) = ({n}, {2 * d})"),
         "agent_states": ((b, n, nx), f"(b, N, nx) = ({b}, {n}, {nx}) for {model['agent']}"),

@@ -12,6 +12,8 @@ from typing import Any
 import numpy as np
 import viser
 
+from jaxadmm.app.results import QUADROTOR_STATE_WIDTH
+
 from .app import add_convergence_plot, convergence_data, is_loopback
 from .data import RunData
 from .scene import RunScene, frame_camera, scene_bounds
@@ -88,7 +90,7 @@ class LiveView:
     def _run_of(self, load: np.ndarray, agents: np.ndarray, history: list) -> RunData:
         n, b = load.shape[0], agents.shape[0]
         d = load.shape[1] // 2
-        agent = "quadrotor" if agents.shape[-1] == 13 else "double_integrator"
+        agent = "quadrotor" if agents.shape[-1] == QUADROTOR_STATE_WIDTH else "double_integrator"
         summary = dict(self._summary or {})
         summary.setdefault("status", "running")
         summary["model"] = {

@@ -8,6 +8,8 @@ import dataclasses
 import numpy as np
 import viser
 
+from jaxadmm.app.results import QUADROTOR_STATE_WIDTH, QUATERNION
+
 from .data import RunData
 
 TEAM_COLORS = np.array(
@@ -85,13 +87,13 @@ def quad_pose(agent_states: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarra
     """
     agent_states = np.asarray(agent_states, dtype=np.float64)
     x = _interp(agent_states, k, axis=1)
-    if x.shape[-1] == 13:
-        q = x[:, 3:7]
+    if x.shape[-1] == QUADROTOR_STATE_WIDTH:
+        q = x[:, QUATERNION]
         n = agent_states.shape[1]
         k = float(np.clip(k, 0, n - 1))
         if k % 1.0:  # interpolate on the shorter arc: flip q_hi into q_lo's hemisphere
             lo, s = int(k), k % 1.0
-            q_lo, q_hi = agent_states[:, lo, 3:7], agent_states[:, lo + 1, 3:7]
+            q_lo, q_hi = agent_states[:, lo, QUATERNION], agent_states[:, lo + 1, QUATERNION]
             q_hi = np.where(np.sum(q_lo * q_hi, axis=-1, keepdims=True) < 0, -q_hi, q_hi)
             q = (1 - s) * q_lo + s * q_hi
         q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
@@ -139,7 +141,9 @@ def paths(load_states: np.ndarray, agent_states: np.ndarray) -> tuple[np.ndarray
     """World paths: load ``(N, 3)`` and agents ``(b, N, 3)``."""
     d = load_states.shape[-1] // 2
     nx = agent_states.shape[-1]
-    return lift3(load_states[:, :d]), lift3(agent_states[..., : 3 if nx == 13 else nx // 2])
+    return lift3(load_states[:, :d]), lift3(
+        agent_states[..., : 3 if nx == QUADROTOR_STATE_WIDTH else nx // 2]
+    )
 
 
 def scene_state_at(run: RunData, time_index: float, iterate: int | None = None) -> SceneState:
