@@ -59,6 +59,26 @@ def test_a_sideways_force_is_not():
     assert out["min_tension_n"] == pytest.approx(2.0)
 
 
+def test_a_slack_cable_with_rounding_sideways_is_realizable():
+    """A cable at zero pull with a 1e-5 N sideways residue can be flown: the off-axis test is
+    in newtons for slack cables, though the ratio itself is large."""
+    out = verify.check_cables(*plan("force", tension=(2.0, 0.0), sideways=(0.0, 1e-5)))
+    assert out["realizable"] is True and out["max_off_axis_ratio"] > 1e3
+    assert out["max_off_axis_n"] == pytest.approx(1e-5)
+
+
+@pytest.mark.parametrize("model", ["force", "tension"])
+def test_ends_that_disagree_are_not_one_cable(model):
+    arrays, info = plan(model)
+    if model == "force":
+        arrays["agent_controls"][0, :, D:] *= 1.5  # the agent pulled harder than the load
+    else:
+        arrays["agent_controls"][0, :, D] *= 1.5
+    out = verify.check_cables(arrays, info)
+    assert out["realizable"] is False and out["max_end_mismatch_n"] == pytest.approx(1.0)
+    assert out["min_tension_n"] == pytest.approx(2.0)
+
+
 def test_a_cable_masked_off_the_load_is_judged_at_its_agent():
     arrays, info = plan("force")
     arrays["load_controls"][:, 3:] = [5.0, 5.0, -5.0]  # cable 2's column on the load: unused
@@ -81,6 +101,8 @@ def test_summary_reports_what_the_exported_arrays_show(tmp_path):
     assert set(summary["cables"]) == {
         "min_tension_n",
         "max_off_axis_ratio",
+        "max_off_axis_n",
+        "max_end_mismatch_n",
         "realizable",
         "tolerance",
     }

@@ -114,9 +114,10 @@ def cable_line(cables: dict) -> str:
     pull, ratio = cables["min_tension_n"], cables["max_off_axis_ratio"]
     if cables["realizable"]:
         return f"cables: every cable pulls along itself (least tension {pull:.3g} N)"
+    off, mismatch = cables["max_off_axis_n"], cables["max_end_mismatch_n"]
     return (
-        f"cables: relaxed cable forces, not flyable (least pull {pull:.3g} N, off-axis part up "
-        f"to {ratio:.3g}x the pull)"
+        f"cables: relaxed cable forces, not flyable (least pull {pull:.3g} N; off-axis force up "
+        f"to {off:.3g} N, {ratio:.3g}x the pull; ends differ by up to {mismatch:.3g} N)"
     )
 
 

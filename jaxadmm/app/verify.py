@@ -116,20 +116,34 @@ def cable_tensions(arrays: dict, model: dict) -> np.ndarray:
 
 def check_cables(arrays: dict, model: dict, tolerance: float = 1e-3) -> dict:
     """Whether an exported plan's cable forces can be flown (`cable_forces`; the load's end of
-    a cable masked off the load is skipped).
+    a cable masked off the load is skipped), at every stage knot and cable:
 
-    -> {"min_tension_n": least pull over knots, cables and ends (negative: a push),
-    "max_off_axis_ratio": largest q / max(|p|, 1e-9), "realizable": both within tolerance
-    (min_tension_n ≥ −tolerance, max_off_axis_ratio ≤ tolerance), "tolerance": tolerance}.
+    - it pulls: p ≥ −tolerance at both ends;
+    - along itself: q ≤ tolerance·max(|p|, 1 N) (relative to the pull, or in newtons when the
+      cable is slack, where a ratio would only measure rounding);
+    - with one tension: the two ends' pulls agree, |p_agent − p_load| ≤ tolerance·max(|p|, 1 N)
+      (Newton's third law along the cable).
+
+    -> {"min_tension_n": least pull (negative: a push), "max_off_axis_ratio": largest
+    q / max(|p|, 1e-9), "max_off_axis_n": largest q, "max_end_mismatch_n": largest
+    |p_agent − p_load|, "realizable": all three hold, "tolerance": tolerance}.
     """
     pull, off, on_load = cable_forces(arrays, model)
-    keep = np.stack([np.ones_like(on_load), on_load])[..., None] & np.ones(pull.shape, bool)
-    least = float(np.min(pull[keep])) if keep.any() else 0.0
-    ratio = off[keep] / np.maximum(np.abs(pull[keep]), 1e-9)
-    ratio = float(np.max(ratio)) if ratio.size else 0.0
+    ends = np.stack([np.ones_like(on_load), on_load])[:, :, None] & np.ones(pull.shape, bool)
+    scale = np.maximum(np.abs(pull), 1.0)
+    mismatch = np.where(on_load[:, None], np.abs(pull[0] - pull[1]), 0.0)
+    least = float(np.min(pull[ends]))
+    ratio = float(np.max(off[ends] / np.maximum(np.abs(pull[ends]), 1e-9)))
+    realizable = (
+        least >= -tolerance
+        and bool(np.all(off[ends] <= tolerance * scale[ends]))
+        and bool(np.all(mismatch <= tolerance * np.max(scale, axis=0)))
+    )
     return {
         "min_tension_n": least,
         "max_off_axis_ratio": ratio,
-        "realizable": bool(least >= -tolerance and ratio <= tolerance),
+        "max_off_axis_n": float(np.max(off[ends])),
+        "max_end_mismatch_n": float(np.max(mismatch, initial=0.0)),
+        "realizable": bool(realizable),
         "tolerance": tolerance,
     }
