@@ -17,10 +17,10 @@ b, N, nc, nx, na, nl = 2, 4, 3, 6, 2, 1
 
 def example(seed=0):
     """Values of every documented shape, some leaves empty."""
-    keys = iter(jax.random.split(jax.random.PRNGKey(seed), 9))
+    keys = iter(jax.random.split(jax.random.PRNGKey(seed), 11))
     r = lambda *shape: jax.random.normal(next(keys), shape)
-    eq = Equalities(r(b, N - 1, nc), r(b, 1), r(0), r(b, nx), r(b, N - 1, 0))
-    ineq = Inequalities(r(b, N - 1, na), r(b, 0), r(N - 1, nl), r(nl))
+    eq = Equalities(r(b, N - 1, nc), r(b, 1), r(0), r(b, nx), r(b, N - 1, 0), r(b, N - 1, 3))
+    ineq = Inequalities(r(b, N - 1, na), r(b, 0), r(N - 1, nl), r(nl), r(b, N - 1, 1))
     return Duals(eq, ineq)
 
 

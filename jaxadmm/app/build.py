@@ -127,6 +127,7 @@ def from_config(config):
         p["load_terminal_goal"],
         limits_from_config(config),
         so["position_copies"] and p["cable_model"] == "tension",
+        p["cable_direction"],
     )
     gravity = np.array(default_gravity(d))
 

@@ -77,6 +77,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
         "num_agents": F("int", 3, low=1, high=64, required=True, doc="b"),
         "cable_model": F("str", "force", choices=CABLE_MODELS),
+        "cable_direction": F(
+            "str",
+            "free",
+            choices=("along", "free"),
+            doc="force model: 'along' adds the cable-direction rows (each cable force pulls "
+            "along its cable: a flyable plan); 'free' is R19's relaxation (free force vectors, "
+            "plans may push or pull sideways)",
+        ),
         "integrator": F("str", "rk3", choices=INTEGRATORS),
         "horizon": F("float", 5.0, **POS, doc="tf in seconds"),
         "knots": F("int", 15, low=2, high=2001, doc="N, dt = horizon/(N-1)"),

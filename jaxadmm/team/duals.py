@@ -20,7 +20,9 @@ class Equalities(NamedTuple):
     stage: (b, N-1, nc) coupling of each agent with the load at the stage knots (the last
     column: the cable distance); terminal: (b, 1) terminal distance; goal_load: (nxL,) or (0,)
     and goal_agents: (b, nx) or (b, 0) the terminal goals; copies: (b, N-1, 2w) the position
-    copies of the tension model (`copies.py`; w = 0 without them).
+    copies of the tension model (`copies.py`; w = 0 without them); align: (b, N-1, na) the
+    cable-alignment rows of the force model with cable_direction "along"
+    (`model.direction_rows`; na = 3 in 3-D, 1 in 2-D, 0 otherwise).
     """
 
     stage: jax.Array
@@ -28,19 +30,23 @@ class Equalities(NamedTuple):
     goal_load: jax.Array
     goal_agents: jax.Array
     copies: jax.Array
+    align: jax.Array
 
 
 class Inequalities(NamedTuple):
-    """The bodies' local constraints h ≤ 0 (`environment.py`; width 0 without limits).
+    """The inequality constraints h ≤ 0: the bodies' local ones (`environment.py`; width 0
+    without limits) and the cables' pull.
 
     agents: (b, N-1, na) at the stage knots, agents_N: (b, naN) at the last knot;
-    load: (N-1, nl), load_N: (nlN,).
+    load: (N-1, nl), load_N: (nlN,); pull: (b, N-1, 1) −f_L,i·e_i ≤ 0 of the force model with
+    cable_direction "along" (`model.direction_rows`; width 0 otherwise), a coupling row.
     """
 
     agents: jax.Array
     agents_N: jax.Array
     load: jax.Array
     load_N: jax.Array
+    pull: jax.Array
 
 
 class Duals(NamedTuple):
@@ -64,12 +70,16 @@ class AgentDuals(NamedTuple):
     copies: jax.Array
     ineq: jax.Array
     ineq_N: jax.Array
+    align: jax.Array
+    pull: jax.Array
 
 
 def agent_duals(d: Duals) -> AgentDuals:
     """Every agent's slice of d (leading axis b; index it, or `vmap` over it)."""
     e, h = d.eq, d.ineq
-    return AgentDuals(e.stage, e.terminal, e.goal_agents, e.copies, h.agents, h.agents_N)
+    return AgentDuals(
+        e.stage, e.terminal, e.goal_agents, e.copies, h.agents, h.agents_N, e.align, h.pull
+    )
 
 
 def constraint_values(team: tm.Team, data: tm.TeamData, XL, UL, XA, UA) -> Duals:
@@ -92,7 +102,10 @@ def constraint_values(team: tm.Team, data: tm.TeamData, XL, UL, XA, UA) -> Duals
         ga = jnp.zeros((team.num_agents, 0), XL.dtype)
     ha, haN = tm.all_agent_local(team, data, XA, UA)
     hl, hlN = tm.load_local(team, data.env, XL, UL)
-    return Duals(Equalities(stage, terminal, gl, ga, copies), Inequalities(ha, haN, hl, hlN))
+    align, pull = tm.all_direction_rows(team, data, XL, UL, XA, UA)
+    return Duals(
+        Equalities(stage, terminal, gl, ga, copies, align), Inequalities(ha, haN, hl, hlN, pull)
+    )
 
 
 def _largest(scalars):

@@ -89,12 +89,28 @@ class JointProblem:
         c = jax.vmap(lambda i, ell, x, u: tm.stage_coupling(t, ell, i, x, u, xl, ul))(
             jnp.arange(t.num_agents), data.cable_length, xa, ua
         )
-        return c.reshape(-1)
+        if not t.along:
+            return c.reshape(-1)
+        al, _ = jax.vmap(lambda i, x: tm.direction_rows(t, i, x, xl, ul))(
+            jnp.arange(t.num_agents), xa
+        )
+        return jnp.concatenate([c.reshape(-1), al.reshape(-1)])
+
+    def _pull(self, data, z, v):
+        t = self.team
+        if not t.along:
+            return jnp.zeros((0,), z.dtype)
+        xl, xa = self.split_state(z)
+        ul, ua = self.split_control(v)
+        _, pl = jax.vmap(lambda i, x: tm.direction_rows(t, i, x, xl, ul))(
+            jnp.arange(t.num_agents), xa
+        )
+        return pl.reshape(-1)
 
     def stage_ineq(self, data: tm.TeamData, k, z, v):
         t = self.team
         if not t.limits.any:
-            return jnp.zeros((0,), z.dtype)
+            return self._pull(data, z, v)
         xl, xa = self.split_state(z)
         ul, ua = self.split_control(v)
         lim, env = t.limits, data.env
@@ -102,7 +118,9 @@ class JointProblem:
         ha = jax.vmap(lambda i, x, u: envm.agent_stage(lim, env, t.agent, k, x, u, i, others))(
             jnp.arange(t.num_agents), xa, ua
         )
-        return jnp.concatenate([envm.load_stage(lim, env, t.load, k, xl, ul), ha.reshape(-1)])
+        return jnp.concatenate(
+            [envm.load_stage(lim, env, t.load, k, xl, ul), ha.reshape(-1), self._pull(data, z, v)]
+        )
 
     def terminal_eq(self, data: tm.TeamData, z):
         t = self.team

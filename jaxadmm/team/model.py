@@ -36,7 +36,9 @@ class Team:
     attitude_error: quaternion error in agent costs, terminal_goal: x_N = goal constraints
     for every body, load_goal: x_N = goal for the load only, limits: the local constraints
     of `environment.py`, position_copies: ADMM gives each body copies of the other cable
-    ends' positions (tension model, see `jaxadmm.team.copies`)."""
+    ends' positions (tension model, see `jaxadmm.team.copies`), cable_direction: "along"
+    (the force model's cable forces pull along the cables, `direction_rows`) or "free"
+    (R19's relaxation: free force vectors)."""
 
     agent: Body
     num_agents: int
@@ -46,6 +48,25 @@ class Team:
     load_goal: bool = False
     limits: envm.Limits = envm.Limits()
     position_copies: bool = False
+    cable_direction: str = "free"
+
+    @property
+    def along(self) -> bool:
+        """Force model with the cable-direction rows (`direction_rows`: alignment = 0,
+        pull ≥ 0)."""
+        return self.cable_model == "force" and self.cable_direction == "along"
+
+    @property
+    def align_dim(self) -> int:
+        """Alignment equality rows per agent and stage knot (3 in 3-D, 1 in 2-D, 0 without
+        the direction rows)."""
+        if not self.along:
+            return 0
+        return 3 if self.dim == 3 else 1
+
+    @property
+    def pull_dim(self) -> int:
+        return 1 if self.along else 0
 
     @property
     def load_has_goal(self) -> bool:
@@ -121,6 +142,39 @@ def stage_coupling(team: Team, length, i, x_agent, u_agent, x_load, u_load):
     else:
         newton = agent_cable - load_cable
     return jnp.concatenate([newton, distance_constraint(team, length, x_agent, x_load)[None]])
+
+
+def direction_rows(team: Team, i, x_agent, x_load, u_load):
+    """Cable-direction rows of agent i at a stage knot (force model with cable_direction
+    "along"): a cable pulls along itself, so the force f = f_L,i of cable i on the load (the
+    load's columns of cable i) is γ e with γ ≥ 0 and e = d/‖d‖, d = r_i − r_L.
+
+    alignment (equality): f × e (3-D: 3 rows, of rank 2; 2-D: the scalar f_x e_y − f_y e_x);
+    pull (inequality): −f·e ≤ 0. Unit e (not d/ℓ) keeps a row from being met by shortening
+    the cable. The agent's force is −f by the Newton rows. -> (align_dim,), (pull_dim,).
+    """
+    if not team.along:
+        z = jnp.zeros((0,), x_agent.dtype)
+        return z, z
+    start, width = cable_slice(team, i)
+    f = jax.lax.dynamic_slice_in_dim(u_load, start, width)
+    d = x_agent[: team.dim] - x_load[: team.dim]
+    e = d / jnp.sqrt(d @ d + 1e-12)
+    if team.dim == 3:
+        align = jnp.cross(f, e)
+    else:
+        align = (f[0] * e[1] - f[1] * e[0])[None]
+    return align, -(f @ e)[None]
+
+
+def all_direction_rows(team: Team, data: TeamData, XL, UL, XA, UA):
+    """Every agent's direction rows. -> (b, N-1, align_dim), (b, N-1, pull_dim)."""
+    idx = jnp.arange(team.num_agents)
+
+    def agent(i, X):
+        return jax.vmap(lambda x, xl, ul: direction_rows(team, i, x, xl, ul))(X[:-1], XL[:-1], UL)
+
+    return jax.vmap(agent)(idx, XA)
 
 
 def distance_constraint(team: Team, length, x_agent, x_load):

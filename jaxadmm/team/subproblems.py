@@ -58,6 +58,10 @@ class AgentSubproblem:
             t.agent_problem.stage_residual(d.body, k, x, u),
             cons.eq_residual(c, d.lam.stage[k], d.mu.stage[k]),
         ]
+        if t.along:
+            al, pl = tm.direction_rows(t, d.index, x, d.XL[k], d.UL[k, : t.load.nu])
+            parts.append(cons.eq_residual(al, d.lam.align[k], d.mu.align[k]))
+            parts.append(cons.ineq_residual(pl, d.lam.pull[k], d.mu.pull[k]))
         if copy_width(t):
             cp = copy_rows(t, d.index, x, v, d.XL[k], d.UL[k])
             parts.append(cons.eq_residual(cp, d.lam.copies[k], d.mu.copies[k]))
@@ -82,7 +86,7 @@ class AgentSubproblem:
 
     def objective_constant(self, d: AgentData):
         # Σ λ²/2μ; the order of the terms fixes the rounding of the sum
-        terms = lambda a: (a.stage, a.terminal, a.goal, a.ineq, a.ineq_N, a.copies)
+        terms = lambda a: (a.stage, a.terminal, a.goal, a.ineq, a.ineq_N, a.copies, a.align, a.pull)
         return sum(cons.residual_constant(l, m) for l, m in zip(terms(d.lam), terms(d.mu)))
 
 
@@ -121,6 +125,14 @@ class LoadSubproblem:
         )
         al = cons.eq_residual(c, d.lam.eq.stage[:, k], d.mu.eq.stage[:, k])
         parts = [t.load_problem.stage_residual(d.body, k, x, u), al.reshape(-1)]
+        if t.along:
+            ar, pr = jax.vmap(lambda i, xa: tm.direction_rows(t, i, xa, x, u))(idx, d.XA[:, k])
+            parts.append(
+                cons.eq_residual(ar, d.lam.eq.align[:, k], d.mu.eq.align[:, k]).reshape(-1)
+            )
+            parts.append(
+                cons.ineq_residual(pr, d.lam.ineq.pull[:, k], d.mu.ineq.pull[:, k]).reshape(-1)
+            )
         if copy_width(t):
             cp = jax.vmap(lambda i, xa, ua: copy_rows(t, i, xa, ua, x, v))(
                 idx, d.XA[:, k], d.UA[:, k]
@@ -156,6 +168,8 @@ class LoadSubproblem:
             a.eq.copies,
             a.ineq.load,
             a.ineq.load_N,
+            a.eq.align,
+            a.ineq.pull,
         )
         return sum(cons.residual_constant(l, m) for l, m in zip(terms(d.lam), terms(d.mu)))
 
