@@ -18,6 +18,7 @@ entry is written atomically, so concurrent runs see either none or a whole one.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import os
@@ -145,15 +146,8 @@ def compiled(
         None if root is None else root / "exported" / f"{_key(name, leaves, in_tree, static)}.bin"
     )
 
-    exported = out_tree = None
     t0 = time.perf_counter()
-    if path is not None and path.exists():
-        try:
-            entry = pickle.loads(path.read_bytes())
-            exported = jax.export.deserialize(entry["exported"])
-            out_tree = entry["out_tree"]
-        except Exception:  # an entry of another version or a damaged file: trace again
-            exported = out_tree = None
+    exported, out_tree = _read_entry(path) if path is not None else (None, None)
     hit = exported is not None
     if not hit:
         trees = {}
@@ -167,21 +161,33 @@ def compiled(
             jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=getattr(x, "weak_type", False))
             for x in leaves
         ]
-        try:
-            if path is None:
-                raise LookupError("no exported cache")
-            exported = jax.export.export(jax.jit(flat))(*specs)
-            entry = {"exported": exported.serialize(), "out_tree": trees["out"]}
-            _write_atomic(path, pickle.dumps(entry))
-            out_tree = trees["out"]
-        except Exception:  # cache off, not serialisable (host callbacks) or not writable
+        if path is not None:
+            try:
+                exported = jax.export.export(jax.jit(flat))(*specs)
+                payload = pickle.dumps({"exported": exported.serialize(), "out_tree": trees["out"]})
+            except Exception:  # not serialisable: trace as usual
+                exported = None
+            else:
+                with contextlib.suppress(OSError):  # an unwritable cache: this run goes on
+                    _write_atomic(path, payload)
+        if exported is None:
             lowered = jax.jit(flat).lower(*specs)
-            trace_s = time.perf_counter() - t0
-            t1 = time.perf_counter()
-            executable = lowered.compile()
-            return Compiled(executable, trees["out"], trace_s, time.perf_counter() - t1, False)
-    lowered = jax.jit(exported.call).lower(*leaves)
+        out_tree = trees["out"]  # set by tracing flat (in export or in lower)
+    if exported is not None:
+        lowered = jax.jit(exported.call).lower(*leaves)
     trace_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     executable = lowered.compile()
     return Compiled(executable, out_tree, trace_s, time.perf_counter() - t1, hit)
+
+
+def _read_entry(path: pathlib.Path):
+    """(Exported, out_tree) stored at path, or (None, None) when there is none or it cannot be
+    read (another version's entry, a damaged file)."""
+    if not path.exists():
+        return None, None
+    try:
+        entry = pickle.loads(path.read_bytes())
+        return jax.export.deserialize(entry["exported"]), entry["out_tree"]
+    except Exception:
+        return None, None

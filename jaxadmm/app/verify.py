@@ -129,20 +129,20 @@ def check_cables(arrays: dict, model: dict, tolerance: float = 1e-3) -> dict:
     |p_agent − p_load|, "realizable": all three hold, "tolerance": tolerance}.
     """
     pull, off, on_load = cable_forces(arrays, model)
-    ends = np.stack([np.ones_like(on_load), on_load])[:, :, None] & np.ones(pull.shape, bool)
+    judged = np.broadcast_to(np.stack([np.ones_like(on_load), on_load])[:, :, None], pull.shape)
+    p, q = pull[judged], off[judged]  # the ends judged, flattened
     scale = np.maximum(np.abs(pull), 1.0)
     mismatch = np.where(on_load[:, None], np.abs(pull[0] - pull[1]), 0.0)
-    least = float(np.min(pull[ends]))
-    ratio = float(np.max(off[ends] / np.maximum(np.abs(pull[ends]), 1e-9)))
+    least = float(np.min(p))
     realizable = (
         least >= -tolerance
-        and bool(np.all(off[ends] <= tolerance * scale[ends]))
+        and bool(np.all(q <= tolerance * scale[judged]))
         and bool(np.all(mismatch <= tolerance * np.max(scale, axis=0)))
     )
     return {
         "min_tension_n": least,
-        "max_off_axis_ratio": ratio,
-        "max_off_axis_n": float(np.max(off[ends])),
+        "max_off_axis_ratio": float(np.max(q / np.maximum(np.abs(p), 1e-9))),
+        "max_off_axis_n": float(np.max(q)),
         "max_end_mismatch_n": float(np.max(mismatch, initial=0.0)),
         "realizable": bool(realizable),
         "tolerance": tolerance,

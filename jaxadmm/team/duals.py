@@ -102,7 +102,7 @@ def constraint_values(team: tm.Team, data: tm.TeamData, XL, UL, XA, UA) -> Duals
         ga = jnp.zeros((team.num_agents, 0), XL.dtype)
     ha, haN = tm.all_agent_local(team, data, XA, UA)
     hl, hlN = tm.load_local(team, data.env, XL, UL)
-    align, pull = tm.all_direction_rows(team, data, XL, UL, XA, UA)
+    align, pull = tm.all_direction_rows(team, XL, UL, XA)
     return Duals(
         Equalities(stage, terminal, gl, ga, copies, align), Inequalities(ha, haN, hl, hlN, pull)
     )

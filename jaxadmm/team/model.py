@@ -167,8 +167,9 @@ def direction_rows(team: Team, i, x_agent, x_load, u_load):
     return align, -(f @ e)[None]
 
 
-def all_direction_rows(team: Team, data: TeamData, XL, UL, XA, UA):
-    """Every agent's direction rows. -> (b, N-1, align_dim), (b, N-1, pull_dim)."""
+def all_direction_rows(team: Team, XL, UL, XA):
+    """Every agent's direction rows over XL: (N, nxL), UL: (N-1, nuL) (model controls),
+    XA: (b, N, nx). -> (b, N-1, align_dim), (b, N-1, pull_dim)."""
     idx = jnp.arange(team.num_agents)
 
     def agent(i, X):
