@@ -84,6 +84,7 @@ def ipopt_loop(configs):
             load_mass=c.load["mass"],
             cable_length=fm["cable_length"],
             init="straight_line",
+            cable_direction=c.problem["cable_direction"],
         )
         out.append(dict(time_s=res["solve_time_s"], converged=res["success"], cost=res["cost"]))
     return out

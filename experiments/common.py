@@ -42,12 +42,28 @@ BATCH_CAPS = OVERLAYS / "batch_caps.toml"  # small inner caps for batched solves
 BENCH_FORMATIONS = OVERLAYS / "bench_formations.toml"  # experiments/bench.py's formations
 BATCH_PERTURBED = OVERLAYS / "batch_perturbed.toml"  # formations around the R19 ones
 
-# the two ADMM schedules of the R19 experiments: "report", the configs as published (mu0, phi,
-# tolerances of R19 section 3); "tuned", r19_tuned.toml; both with the same stopping budget
+R19_RELAXED = OVERLAYS / "r19_relaxed.toml"  # R19's free cable-force vectors (not flyable)
+
+# the ADMM settings of the R19 experiments, each with the same stopping budget: "report", the
+# report's relaxation and its own schedule (mu0, phi, tolerances of R19 section 3, one overlay
+# per experiment, `report_overlay`); "tuned", the tuned schedule on the relaxation; "default",
+# the config as shipped (cable forces along the cables, the tuned schedule)
 SCHEDULES = {
-    "report": (R19_BUDGET,),
-    "tuned": (R19_BUDGET, R19_TUNED),
+    "tuned": (R19_RELAXED, R19_BUDGET, R19_TUNED),
+    "default": (R19_BUDGET,),
 }
+
+
+def report_overlay(name):
+    """configs/overlays/r19_report_EXP.toml of an R19 config name (r19_EXP)."""
+    return OVERLAYS / f"r19_report_{name.removeprefix('r19_')}.toml"
+
+
+def schedule(name, which):
+    """The overlays of schedule `which` ("report" or a key of SCHEDULES) for R19 config NAME."""
+    if which == "report":
+        return (report_overlay(name), R19_BUDGET)
+    return SCHEDULES[which]
 
 
 def config_path(name):

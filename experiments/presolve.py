@@ -47,7 +47,8 @@ def compiled_solver(config, batched: bool):
 def run(names, sigmas, starts: int, repeats: int, robust_modes=tuple(MODES)):
     rows, robust = [], []
     for name in names:
-        joint = jaxadmm.solve(common.load(name), "joint")
+        # the joint optimum of the same (relaxed) problem the tuned schedule solves
+        joint = jaxadmm.solve(common.load(name, (common.R19_RELAXED,)), "joint")
         for mode, presolve in MODES.items():
             config = common.load(name, common.SCHEDULES["tuned"], presolve)
             fn, guess = compiled_solver(config, batched=False)

@@ -1,6 +1,10 @@
 """Reproduce the three experiments of the 2019 report (Jackson & Howell): sequential ADMM,
 parallel ADMM and the joint solve; a table beside the published outcome, and the figures.
 
+Each method runs twice: "report", the report's own problem and schedule (its relaxation of the
+cable forces, configs/overlays/r19_report_EXP.toml, which may push or pull sideways), and
+"default", the shipped config (cable forces along the cables, a flyable plan).
+
     python experiments/reproduce_r19.py [--out runs/reproduce_r19]
     python experiments/reproduce_r19.py --quick      # experiment B, sequential ADMM and joint
                                                      # (used by the tests)
@@ -36,18 +40,16 @@ EXPERIMENTS = {
 METHODS = ("admm", "admm-parallel", "joint")
 
 
-def run(experiments, methods, out: pathlib.Path, schedules=("report", "tuned")):
+def run(experiments, methods, out: pathlib.Path, schedules=("report", "default")):
     rows = []
     for key in experiments:
         name, published = EXPERIMENTS[key]
         sols = []
         for schedule in schedules:
-            config = common.load(name, common.SCHEDULES[schedule])
+            config = common.load(name, common.schedule(name, schedule))
             for method in methods:
-                if method == "joint" and schedule != schedules[0]:
-                    continue  # the joint solve has its own settings
                 sol = jaxadmm.solve(config, method)
-                sol.method = f"{method} ({schedule})" if method != "joint" else method
+                sol.method = f"{method} ({schedule})"
                 sols.append(sol)
                 jaxadmm.save(sol, out / name / f"{method}-{schedule}", force=True)
                 rows.append(
@@ -60,6 +62,7 @@ def run(experiments, methods, out: pathlib.Path, schedules=("report", "tuned")):
                         length_error=sol.max_cable_length_error_m,
                         cost=sol.cost,
                         goal_error=goal_error(sol),
+                        flyable=sol.summary()["cables"]["realizable"],
                         solve_s=sol.solve_time_s,
                         compile_s=sol.compile_time_s,
                         published=published,
@@ -90,6 +93,7 @@ def table(rows) -> str:
         "cable err. [m]",
         "load to goal [m]",
         "cost",
+        "cables flyable",
         "solve [ms]",
         "compile [s]",
         "report",
@@ -104,6 +108,7 @@ def table(rows) -> str:
             f"{r['length_error']:.1e}",
             f"{r['goal_error']:.1e}",
             f"{r['cost']:.6f}",
+            "yes" if r["flyable"] else "no",
             f"{r['solve_s'] * 1e3:.1f}",
             f"{r['compile_s']:.1f}",
             r["published"] if r["method"] == "admm (report)" else "",
@@ -119,7 +124,7 @@ def main(argv=None):
     ap.add_argument(
         "--quick",
         action="store_true",
-        help="experiment B with sequential ADMM (both schedules) and joint only",
+        help="experiment B with sequential ADMM and joint, report and default settings",
     )
     args = ap.parse_args(argv)
     if args.quick:

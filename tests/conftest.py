@@ -29,6 +29,26 @@ jax.config.update("jax_enable_x64", True)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
+OVERLAYS = CONFIGS / "overlays"
+
+
+def report_overlay(name: str) -> pathlib.Path:
+    """configs/overlays/r19_report_EXP.toml of R19 config NAME (r19_EXP): the report's
+    relaxed cable forces and its own ADMM schedule (the R19 configs as published)."""
+    return OVERLAYS / f"r19_report_{name.removeprefix('r19_')}.toml"
+
+
+def r19(name: str, overrides=None, overlays=()):
+    """The R19 problem NAME as the report posed and solved it (its relaxation of the cable
+    forces, its schedule): configs/NAME.toml with `report_overlay(NAME)`, then `overlays`
+    and `overrides`. Tests of solver mechanics on the report's problems use this."""
+    import jaxadmm
+
+    return jaxadmm.load_config(
+        CONFIGS / f"{name}.toml", overrides, [report_overlay(name), *overlays]
+    )
+
+
 sys.path.insert(0, str(ROOT / "tests"))
 
 REQUIRED_MARKERS = ("browser", "ipopt")

@@ -6,12 +6,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference_sim
-from conftest import CONFIGS
+from conftest import CONFIGS, r19
 
 import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.app import results as io
 from jaxadmm.app import solve as solver
+from jaxadmm.core.status import Status
 from jaxadmm.team import admm, duals, presolve, subproblems
 from jaxadmm.team import model as tm
 
@@ -22,7 +23,7 @@ TUNED = [CONFIGS / "overlays" / "r19_budget.toml", CONFIGS / "overlays" / "r19_t
 
 @pytest.fixture(scope="module")
 def di3_admm(tmp_path_factory):
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", overlays=TUNED)
+    config = r19("r19_3di_3d", overlays=TUNED)
     sol = jaxadmm.solve(config, "admm")
     out = jaxadmm.save(sol, tmp_path_factory.mktemp("di3") / "run")
     return config, sol, out
@@ -30,7 +31,7 @@ def di3_admm(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def di3_joint():
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
+    config = r19("r19_3di_3d")
     return jaxadmm.solve(config, "joint")
 
 
@@ -75,11 +76,9 @@ def test_admm_cost_within_one_percent_of_joint(di3_admm, di3_joint):
 def test_admm_on_c_is_within_one_percent_of_the_joint_solve():
     # R19 C, 3 quadrotors: with the old schedule (μ growing to 100 within 10 iterations) ADMM
     # stopped at 3.4627, +5 % over the joint solve's 3.297704 (see README, ADMM notes)
-    config = jaxadmm.load_config(CONFIGS / "r19_3quad.toml", overlays=TUNED)
+    config = r19("r19_3quad", overlays=TUNED)
     sol = jaxadmm.solve(config, "admm")
-    joint = jaxadmm.solve(
-        jaxadmm.load_config(CONFIGS / "r19_3quad.toml", ["solver.max_outer_iterations=30"]), "joint"
-    )
+    joint = jaxadmm.solve(r19("r19_3quad", ["solver.max_outer_iterations=30"]), "joint")
     assert sol.converged and sol.max_violation <= 1e-4
     assert sol.max_cable_length_error_m <= 1e-4
     np.testing.assert_allclose(sol.load_states[-1, :3], [10.0, 0.0, 0.0], atol=1e-2)
@@ -88,7 +87,7 @@ def test_admm_on_c_is_within_one_percent_of_the_joint_solve():
 
 
 def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
+    config = r19("r19_3di_3d")
     team, data, guess = build.from_config(config)
     settings = admm.Settings(
         penalty_initial=1e-2,
@@ -108,7 +107,7 @@ def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
 
 
 def test_parallel_admm_on_b_is_within_one_percent(di3_joint):
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", overlays=TUNED)
+    config = r19("r19_3di_3d", overlays=TUNED)
     sol = jaxadmm.solve(config, "admm-parallel")
     assert sol.converged
     assert sol.cost <= 1.01 * di3_joint.cost
@@ -118,11 +117,10 @@ def test_parallel_admm_on_b_is_within_one_percent(di3_joint):
 def test_team_presolve_is_an_exact_rigid_team_motion(cable_model):
     # double integrators carried rigidly: the team rollout of the presolve's controls gives
     # back its trajectories, and every coupling constraint holds (forces, tensions, lengths)
-    config = jaxadmm.load_config(
-        CONFIGS / "r19_3di_3d.toml", [f"problem.cable_model={cable_model}"]
-    )
+    config = r19("r19_3di_3d", [f"problem.cable_model={cable_model}"])
     team, data, guess = build.from_config(config)
-    (XL, XA), UL, UA = presolve.presolve_load(team, data, guess.UL, guess.UA, cost="team")
+    (XL, XA), UL, UA, status = presolve.presolve_load(team, data, guess.UL, guess.UA, cost="team")
+    assert int(status) == Status.CONVERGED
     XL_sim, XA_sim = tm.simulate(team, data, UL, UA)
     np.testing.assert_allclose(XL_sim, XL, atol=1e-10)
     np.testing.assert_allclose(XA_sim, XA, atol=1e-10)
@@ -140,7 +138,7 @@ def test_team_presolve_is_an_exact_rigid_team_motion(cable_model):
 
 def test_presolve_cost_is_checked():
     with pytest.raises(jaxadmm.ConfigError, match="solver.presolve_cost"):
-        jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", ["solver.presolve_cost=agents"])
+        r19("r19_3di_3d", ["solver.presolve_cost=agents"])
 
 
 def small_team(b, agent="double_integrator"):
@@ -194,9 +192,7 @@ def test_agent_subproblem_is_traced_once_whatever_b(monkeypatch):
 
 
 def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
-    config = jaxadmm.load_config(
-        CONFIGS / "r19_3di_3d.toml", ["problem.cable_model=tension"], overlays=TUNED
-    )
+    config = r19("r19_3di_3d", ["problem.cable_model=tension"], overlays=TUNED)
     sol = jaxadmm.solve(config, "admm-parallel")
     assert sol.converged and sol.max_violation <= 1e-4
     arrays, summary = io.load_result(jaxadmm.save(sol, tmp_path / "tension"))
@@ -216,14 +212,10 @@ def test_tension_model_parallel_admm_is_physically_consistent(tmp_path):
 
 def test_tension_model_sequential_admm_with_team_presolve_is_near_the_joint_optimum():
     # without a presolve this diverges (see README); measured +0.57 %
-    config = jaxadmm.load_config(
-        CONFIGS / "r19_3di_3d.toml", ["problem.cable_model=tension"], overlays=TUNED
-    )
+    config = r19("r19_3di_3d", ["problem.cable_model=tension"], overlays=TUNED)
     sol = jaxadmm.solve(config, "admm")
     # the joint solve with its own settings (TUNED's penalty cap of 100 would stop it short)
-    ref = jaxadmm.solve(
-        jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", ["problem.cable_model=tension"]), "joint"
-    )
+    ref = jaxadmm.solve(r19("r19_3di_3d", ["problem.cable_model=tension"]), "joint")
     assert sol.converged and ref.converged
     assert sol.max_violation <= 1e-4
     assert ref.cost * (1 - 1e-3) <= sol.cost <= 1.01 * ref.cost

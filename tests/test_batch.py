@@ -16,7 +16,7 @@ import sys
 import jax
 import numpy as np
 import pytest
-from conftest import CONFIGS, ROOT
+from conftest import CONFIGS, ROOT, r19, report_overlay
 
 import jaxadmm
 from jaxadmm.app import batch, cli
@@ -47,7 +47,7 @@ FIELDS = ("load_states", "load_controls", "agent_states", "agent_controls")
 
 
 def config(extra=()):
-    return jaxadmm.load_config(DI3, OVERRIDES + list(extra), overlays=[TUNED])
+    return r19("r19_3di_3d", OVERRIDES + list(extra), overlays=[TUNED])
 
 
 # --- sampler and [batch] validation (nothing compiled) ---------------------------------------
@@ -86,7 +86,7 @@ def test_sampler_ranges_and_reproducibility():
         batch.sample_formations(config(["batch.seed=3"]), 5)["radius"], s["radius"][:5]
     )
     # a parameter without a range keeps the config's value; a cable-length range sets heights
-    fixed = jaxadmm.load_config(DI3, SMALL + ["batch.cable_length=[2.0, 2.5]"], overlays=[TUNED])
+    fixed = r19("r19_3di_3d", SMALL + ["batch.cable_length=[2.0, 2.5]"], overlays=[TUNED])
     f = batch.sample_formations(fixed, 50, seed=0)
     np.testing.assert_array_equal(f["radius"], fixed.formation["radius"])
     np.testing.assert_array_equal(f["load_mass"], fixed.load["mass"])
@@ -128,8 +128,8 @@ def test_bad_batch_sections(extra, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         config(extra)
     with pytest.raises(ConfigError, match="cable_length"):
-        jaxadmm.load_config(
-            DI3,
+        r19(
+            "r19_3di_3d",
             SMALL + ["batch.radius=[0.5, 2.0]", "batch.cable_length=[1.5, 3.0]"],
             overlays=[TUNED],
         )
@@ -251,7 +251,7 @@ def test_quadrotor_batch_equals_single_solves():
             "batch.goal_distance=[5, 10]",
             "batch.goal_heading=[-3, 3]",
         ],
-        overlays=[TUNED, CAPS],
+        overlays=[report_overlay("r19_3quad"), TUNED, CAPS],
     )
     r = batch.solve_batch(c, 3, seed=2, progress=False)
     assert r.num_converged == 3
@@ -269,7 +269,7 @@ SHARDED = """
 import sys, numpy as np, jax, jaxadmm
 from jaxadmm.app import batch
 assert len(jax.devices()) == 4, jax.devices()
-c = jaxadmm.load_config(sys.argv[1], sys.argv[4:], overlays=[sys.argv[3]])
+c = jaxadmm.load_config(sys.argv[1], sys.argv[4:], overlays=sys.argv[3].split(","))
 for scheduler in ("chunks", "refill"):
     r = batch.solve_batch(c, {num}, seed={seed}, chunk_size=4, progress=False,
                           scheduler=scheduler)
@@ -287,7 +287,14 @@ def test_sharded_equals_unsharded(results, tmp_path):
         JAXADMM_NO_CACHE="1",
     )
     proc = subprocess.run(
-        [sys.executable, "-c", SHARDED.format(num=NUM, seed=SEED), str(DI3), str(out), str(TUNED)]
+        [
+            sys.executable,
+            "-c",
+            SHARDED.format(num=NUM, seed=SEED),
+            str(DI3),
+            str(out),
+            f"{report_overlay('r19_3di_3d')},{TUNED}",
+        ]
         + OVERRIDES,
         env=env,
         capture_output=True,
@@ -323,6 +330,8 @@ def cli_args(out, *extra):
         "--out",
         str(out),
         "--quiet",
+        "--overlay",
+        str(report_overlay("r19_3di_3d")),
         "--overlay",
         str(TUNED),
         *sets,

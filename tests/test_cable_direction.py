@@ -65,7 +65,7 @@ def test_rows_vanish_when_free_and_hold_on_a_pulling_cable():
     align, pull = tm.direction_rows(team, 0, xa, xl, sideways)
     assert float(jnp.linalg.norm(align)) == pytest.approx(np.sqrt(5.0))
     np.testing.assert_allclose(pull, [0.0], atol=1e-12)
-    free = build.from_config(jaxadmm.load_config(DI3))[0]
+    free = build.from_config(jaxadmm.load_config(DI3, ["problem.cable_direction=free"]))[0]
     assert [r.shape for r in tm.direction_rows(free, 0, xa, xl, u)] == [(0,), (0,)]
 
 

@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import CONFIGS
+from conftest import r19
 
 import jaxadmm
 from jaxadmm.app import verify
@@ -91,9 +91,7 @@ def test_a_cable_masked_off_the_load_is_judged_at_its_agent():
 def test_summary_reports_what_the_exported_arrays_show(tmp_path):
     """summary.json's "cables" equals the check recomputed from result.npz and the summary's
     own model block (nothing else)."""
-    config = jaxadmm.load_config(
-        CONFIGS / "r19_3di_3d.toml", ["problem.knots=5", "solver.max_outer_iterations=5"]
-    )
+    config = r19("r19_3di_3d", ["problem.knots=5", "solver.max_outer_iterations=5"])
     out = jaxadmm.save(jaxadmm.solve(config), tmp_path / "run", figures=False)
     arrays, summary = jaxadmm.load_result(out)
     again = verify.check_cables(arrays, summary["model"])
@@ -105,7 +103,9 @@ def test_summary_reports_what_the_exported_arrays_show(tmp_path):
         "max_end_mismatch_n",
         "realizable",
         "tolerance",
+        "relaxed",
     }
+    assert summary["cables"]["relaxed"] is True  # the report's relaxation, flagged
 
 
 def test_exported_tensions_colour_the_viewer(tmp_path):
@@ -113,8 +113,8 @@ def test_exported_tensions_colour_the_viewer(tmp_path):
     model it is the load's tension input."""
     from jaxadmm.viewer import load_run
 
-    config = jaxadmm.load_config(
-        CONFIGS / "r19_3di_3d.toml",
+    config = r19(
+        "r19_3di_3d",
         ["problem.knots=5", "solver.max_outer_iterations=5", "problem.cable_model=tension"],
     )
     out = jaxadmm.save(jaxadmm.solve(config), tmp_path / "run", figures=False)

@@ -12,6 +12,7 @@ import pathlib
 import tomllib
 
 import pytest
+from conftest import report_overlay
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -459,6 +460,22 @@ BAD_INPUTS = [
         [],
         "load.R",
         "9 entries (the load's control width)",
+    ),
+    (
+        "relaxed-cables-with-taut-rows",
+        DI3,
+        _sets(_set("problem", "cable_direction", "free"), _set("limits", "taut_cables", True)),
+        [],
+        "limits.taut_cables",
+        'the relaxation problem.cable_direction = "free" has no tensions',
+    ),
+    (
+        "negative-least-tension",
+        DI3,
+        _set("limits", "tension_min", -1.0),
+        [],
+        "limits.tension_min",
+        "must be >= 0",
     ),
     (
         "load-R-length-tension",
@@ -955,6 +972,69 @@ SHIPPED_OVERLAYS = {
             "batch.goal_heading=[0, 6.283185]",
         ],
     ),
+    "r19_relaxed.toml": (R19_CONFIGS, ["problem.cable_direction=free"]),
+    "r19_report_3quad.toml": (
+        (QUAD,),
+        [
+            "problem.cable_direction=free",
+            "limits.taut_cables=false",
+            "solver.method=admm",
+            "solver.max_outer_iterations=30",
+            "solver.constraint_tolerance=1e-3",
+            "solver.penalty_initial=1e-6",
+            "solver.penalty_scaling=1000.0",
+            "solver.inner_max_iterations=100",
+            "solver.inner_cost_tolerance=1e-2",
+            "solver.initial_guess=static",
+            "solver.newton_penalty_ratio=1.0",
+            "solver.penalty_hold_iterations=0",
+            "solver.penalty_max=1e8",
+            "solver.presolve=false",
+            "solver.presolve_cost=load",
+        ],
+    ),
+    "r19_report_3di_3d.toml": (
+        (DI3,),
+        [
+            "problem.cable_direction=free",
+            "limits.taut_cables=false",
+            "solver.method=admm",
+            "solver.max_outer_iterations=30",
+            "solver.constraint_tolerance=1e-4",
+            "solver.penalty_initial=1.0",
+            "solver.penalty_scaling=2.0",
+            "solver.inner_max_iterations=250",
+            "solver.inner_cost_tolerance=1e-4",
+            "solver.initial_guess=uniform",
+            "solver.seed=0",
+            "solver.newton_penalty_ratio=1.0",
+            "solver.penalty_hold_iterations=0",
+            "solver.penalty_max=1e8",
+            "solver.presolve=false",
+            "solver.presolve_cost=load",
+        ],
+    ),
+    "r19_report_2di_2d.toml": (
+        (DI2,),
+        [
+            "problem.cable_direction=free",
+            "limits.taut_cables=false",
+            "solver.method=admm",
+            "solver.max_outer_iterations=30",
+            "solver.constraint_tolerance=1e-4",
+            "solver.penalty_initial=1.0",
+            "solver.penalty_scaling=2.0",
+            "solver.inner_max_iterations=250",
+            "solver.inner_cost_tolerance=1e-4",
+            "solver.initial_guess=constant",
+            "solver.initial_control=5.0",
+            "solver.newton_penalty_ratio=1.0",
+            "solver.penalty_hold_iterations=0",
+            "solver.penalty_max=1e8",
+            "solver.presolve=false",
+            "solver.presolve_cost=load",
+        ],
+    ),
     "batch_perturbed.toml": (
         (None, QUAD, DI3),
         [
@@ -1067,19 +1147,22 @@ def test_every_shipped_overlay_is_listed():
 )
 def test_shipped_overlay_equals_its_set_list(name, config):
     sets = SHIPPED_OVERLAYS[name][1]
-    c = load_config(config, overlays=[OVERLAYS / name])
-    assert c.to_dict() == load_config(config, sets).to_dict()
-    assert c.overlays == (str(OVERLAYS / name),)
-    assert c.to_dict() != load_config(config).to_dict()
+    # the R19 schedules layer on the report's settings (the shipped configs carry them already)
+    pre = [report_overlay(config.stem)] if name in ("r19_tuned.toml", "r19_budget.toml") else []
+    c = load_config(config, overlays=[*pre, OVERLAYS / name])
+    assert c.to_dict() == load_config(config, sets, overlays=pre).to_dict()
+    assert c.overlays == (*map(str, pre), str(OVERLAYS / name))
+    assert c.to_dict() != load_config(config, overlays=pre).to_dict()
 
 
 @pytest.mark.parametrize("config", R19_CONFIGS, ids=lambda p: p.stem)
 def test_r19_schedules_layered_as_the_experiments_do(config):
     budget, tuned = (SHIPPED_OVERLAYS[n][1] for n in ("r19_budget.toml", "r19_tuned.toml"))
+    report = [report_overlay(config.stem)]
     layered = load_config(
-        config, overlays=[OVERLAYS / "r19_budget.toml", OVERLAYS / "r19_tuned.toml"]
+        config, overlays=[*report, OVERLAYS / "r19_budget.toml", OVERLAYS / "r19_tuned.toml"]
     )
-    assert layered.to_dict() == load_config(config, budget + tuned).to_dict()
+    assert layered.to_dict() == load_config(config, budget + tuned, overlays=report).to_dict()
     batch = load_config(
         None, overlays=[OVERLAYS / "batch_tuned.toml", OVERLAYS / "batch_caps.toml"]
     )

@@ -4,9 +4,8 @@ the agents' named slices."""
 import jax
 import jax.numpy as jnp
 import numpy as np
-from conftest import CONFIGS
+from conftest import r19
 
-import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.team import duals
 from jaxadmm.team import model as tm
@@ -61,7 +60,7 @@ def test_agent_slices_have_named_fields():
 
 
 def test_team_constraint_values_have_the_documented_shapes():
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", ["problem.knots=5"])
+    config = r19("r19_3di_3d", ["problem.knots=5"])
     team, data, guess = build.from_config(config)
     XL, XA = tm.simulate(team, data, guess.UL, guess.UA)
     c = duals.constraint_values(team, data, XL, guess.UL, XA, guess.UA)

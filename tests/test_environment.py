@@ -204,6 +204,7 @@ def test_config_rejects_bad_limits():
             config(extra)
     raw = copy.deepcopy(BASE)
     raw["problem"]["cable_model"] = "force"
+    raw["problem"]["cable_direction"] = "free"  # the relaxation has no tensions to keep taut
     raw["agent"]["R"] = [2e-3] * 6
     raw["limits"] = {"taut_cables": True}
     with pytest.raises(cfgm.ConfigError, match=r"limits\.taut_cables"):

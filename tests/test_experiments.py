@@ -52,6 +52,8 @@ def test_common_overlays_exist():
         assert getattr(common, name).is_file(), name
     for overlays in common.SCHEDULES.values():
         assert all(p.is_file() for p in overlays)
+    for name in ("r19_3quad", "r19_3di_3d", "r19_2di_2d"):
+        assert all(p.is_file() for p in common.schedule(name, "report"))
 
 
 def test_reproduce_r19_quick(tmp_path):
@@ -59,11 +61,22 @@ def test_reproduce_r19_quick(tmp_path):
 
     rows = reproduce_r19.main(["--quick", "--out", str(tmp_path)])
     by_method = {r["method"]: r for r in rows}
-    assert by_method["joint"]["status"] == "converged"
-    # the tuned schedule (team presolve) is within 1 % of the joint cost on B
-    tuned = by_method["admm (tuned)"]
-    assert tuned["status"] == "converged" and tuned["violation"] <= 1e-4
-    assert tuned["cost"] <= 1.01 * by_method["joint"]["cost"]
+    assert set(by_method) == {
+        "admm (report)",
+        "joint (report)",
+        "admm (default)",
+        "joint (default)",
+    }
+    # the report's relaxation: its optimum pushes or pulls sideways, and the table says so
+    assert by_method["joint (report)"]["status"] == "converged"
+    assert not by_method["joint (report)"]["flyable"] and not by_method["admm (report)"]["flyable"]
+    # the shipped config: flyable, ADMM within 1 % of the joint cost of the same problem, which
+    # costs more than the relaxed one
+    default, joint = by_method["admm (default)"], by_method["joint (default)"]
+    assert default["status"] == "converged" and default["violation"] <= 1e-4
+    assert default["flyable"] and joint["flyable"]
+    assert default["cost"] <= 1.01 * joint["cost"]
+    assert joint["cost"] >= by_method["joint (report)"]["cost"]
     assert (tmp_path / "r19_3di_3d" / "violation_all.png").stat().st_size > 1000
     assert (tmp_path / "r19_3di_3d" / "admm-report" / "summary.json").exists()
 

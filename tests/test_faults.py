@@ -14,12 +14,13 @@ import math
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import r19
 from test_config import DI3
 
 import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.app import results as io
-from jaxadmm.app.config import ConfigError, load_config
+from jaxadmm.app.config import ConfigError
 from jaxadmm.core.status import Status
 
 SMALL = ["problem.knots=5", "solver.max_outer_iterations=1"]
@@ -28,7 +29,7 @@ LABELS = {s.label for s in Status if s != Status.RUNNING}
 
 @pytest.fixture(scope="module")
 def base():
-    return load_config(DI3, SMALL)
+    return r19("r19_3di_3d", SMALL)
 
 
 def tolerance(config):
@@ -89,7 +90,7 @@ def test_zero_mass_body_is_a_config_error(base, monkeypatch, edit, field):
         base.replace(**edit)
     sets = [f"{sec}.{k}={v!r}".replace("'", "") for sec, kv in edit.items() for k, v in kv.items()]
     with pytest.raises(ConfigError, match=rf"{field}: must be > 0"):
-        load_config(DI3, SMALL + sets)
+        r19("r19_3di_3d", SMALL + sets)
 
 
 def test_unreachable_goal_is_not_converged(base):

@@ -150,3 +150,46 @@ def test_nonfinite_start_is_reported():
         max_iterations=200,
     )
     assert int(sol.status) == Status.NONFINITE
+
+
+def test_stationarity_is_judged_on_the_unregularised_step():
+    """Started at a large ρ, the regularised step −(Quu + ρI)⁻¹Qu and its expected decrease
+    are small however large the gradient: that is not convergence. When the solve says
+    converged, what is left to gain, J − J* (J* the exact LQ optimum), is within the cost
+    tolerance."""
+    d, N = lq_data(np.random.default_rng(1))
+    x0 = np.array([1.0, -1.0, 0.5, 0.0])
+    X_ref, U_ref = least_squares_reference(d, x0, N)
+    data = jax.tree.map(jnp.asarray, d)
+    tol = 1e-6
+    settings = ilqr.Settings(cost_tolerance=tol, rho_initial=1e10, rho_max=1e12)
+    sol = ilqr.solve(LinearProblem(), data, jnp.asarray(x0), jnp.zeros((N - 1, 2)), settings, 200)
+    assert int(sol.status) == Status.CONVERGED
+    best = float(ilqr.objective(LinearProblem(), data, jnp.asarray(X_ref), jnp.asarray(U_ref)))
+    assert 0.0 <= float(sol.cost) - best <= tol * abs(best)
+
+
+@dataclasses.dataclass(frozen=True)
+class MisleadingProblem:
+    """A residual whose derivative lies: r(u) = u − 1 − sg(2u) has the value −u − 1 but the
+    derivative +1, so every step the Gauss-Newton model proposes (u up) raises J = ½(u + 1)²
+    from u = 0. No step size passes at any ρ: a line-search failure."""
+
+    def dynamics(self, d, k, x, u):
+        return x
+
+    def stage_residual(self, d, k, x, u):
+        return u - 1.0 - jax.lax.stop_gradient(2.0 * u)
+
+    def terminal_residual(self, d, x):
+        return jnp.zeros((0,), x.dtype)
+
+
+def test_a_line_search_failure_is_reported_and_does_not_move():
+    U0 = jnp.zeros((3, 1))
+    settings = ilqr.Settings(cost_tolerance=1e-14)
+    sol = ilqr.solve(MisleadingProblem(), {}, jnp.zeros(1), U0, settings, 100)
+    assert int(sol.status) == Status.LINE_SEARCH_FAILED
+    assert float(sol.rho) >= settings.rho_max
+    np.testing.assert_array_equal(sol.U, U0)  # no step was taken
+    assert float(sol.cost) == pytest.approx(1.5)  # ½(0 + 1)² at each of 3 knots

@@ -4,7 +4,7 @@ iteration through the progress callback; a solve without it has no host callback
 import threading
 
 import numpy as np
-from conftest import CONFIGS
+from conftest import r19
 
 import jaxadmm
 from jaxadmm.app import build
@@ -16,7 +16,7 @@ SMALL = ["problem.knots=5", "solver.max_outer_iterations=4"]
 
 
 def test_progress_hook_feeds_the_live_view_every_outer_iteration():
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", SMALL)
+    config = r19("r19_3di_3d", SMALL)
     before = set(threading.enumerate())
     live = LiveView(port=0, dt=config.dt)
     seen = []
@@ -36,7 +36,7 @@ def test_progress_hook_feeds_the_live_view_every_outer_iteration():
 
 
 def test_a_plain_solve_compiles_no_host_callback():
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", SMALL)
+    config = r19("r19_3di_3d", SMALL)
     team, data, guess = build.from_config(config)
     args = (team, data, guess.UL, guess.UA, solver.admm_settings(config))
     plain = admm.solve.lower(*args, **solver.admm_static(config, "admm")).as_text()

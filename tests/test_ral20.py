@@ -90,7 +90,8 @@ def test_rounds_variant_reports_its_consistency_honestly():
     assert np.all(h["primal_residual"] <= 1e-3)  # constraints of the subproblems
     moved = h["agent_motion"]  # agents' motion per round
     assert np.all(np.diff(moved) < 0), moved
-    assert sol.converged == (sol.max_violation <= config.solver["constraint_tolerance"])
+    solved = h["subproblems_converged"][-1] == 1.0  # every subproblem of the last round
+    assert sol.converged == (sol.max_violation <= config.solver["constraint_tolerance"] and solved)
     assert sol.max_violation == pytest.approx(max(moved[-1], h["primal_residual"][-1]))
     report = verify.check_limits(sol, tolerance=1e-3)
     assert report["ok"], report

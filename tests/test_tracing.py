@@ -6,9 +6,8 @@ import chex
 import jax
 import numpy as np
 import pytest
-from conftest import CONFIGS
+from conftest import r19
 
-import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.app import solve as solve_module
 from jaxadmm.core import ilqr
@@ -18,7 +17,7 @@ SMALL = ["problem.knots=5", "solver.max_outer_iterations=4", "solver.inner_max_i
 
 
 def team_problem(extra=()):
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", SMALL + list(extra))
+    config = r19("r19_3di_3d", SMALL + list(extra))
     team, data, guess = build.from_config(config)
     return config, team, data, guess
 

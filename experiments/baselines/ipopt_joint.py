@@ -241,6 +241,8 @@ class JointNLP:
     cost_fn: ca.Function = field(repr=False)
     g_fn: ca.Function = field(repr=False)
     quat_mode: str = "rotation"
+    # cable_direction "along": each load force is γ (r_i − r_L)/ℓ_i with γ ≥ 0, (b, N-1)
+    gamma_idx: np.ndarray | None = None
 
     def pack_params(self, xl0, xa0, xlg, xag, m_agent, m_load, cable):
         return np.concatenate(
@@ -262,6 +264,13 @@ class JointNLP:
         w[self.ul_idx] = UL
         w[self.xa_idx] = np.asarray(XA)[:, 1:]
         w[self.ua_idx] = UA
+        if self.gamma_idx is not None:  # the pull along each cable: f·e
+            d = self.ex.dim
+            n = np.asarray(UL).shape[0]
+            f = np.asarray(UL).reshape(n, self.b, d).transpose(1, 0, 2)
+            e = np.asarray(XA)[:, :n, :d] - np.asarray(XL)[None, :n, :d]
+            e = e / np.linalg.norm(e, axis=-1, keepdims=True)
+            w[self.gamma_idx] = np.maximum(np.sum(f * e, axis=-1), 0.0)
         return w
 
     def unpack_w(self, w, xl0, xa0):
@@ -277,33 +286,63 @@ _SOLVER_OPTS_DEFAULT = dict(tol=1e-8, max_iter=3000)
 _NLP_CACHE: dict = {}
 
 
-def _cache_key(experiment, b, print_level, ipopt_options, quat_mode):
+CABLE_DIRECTIONS = ("free", "along")
+
+
+def _cache_key(experiment, b, print_level, ipopt_options, quat_mode, cable_direction="free"):
     opts = dict(_SOLVER_OPTS_DEFAULT)
     opts.update(ipopt_options or {})
-    return (experiment, int(b), int(print_level), tuple(sorted(opts.items())), quat_mode)
+    return (
+        experiment,
+        int(b),
+        int(print_level),
+        tuple(sorted(opts.items())),
+        quat_mode,
+        cable_direction,
+    )
 
 
 def build_nlp(
-    experiment="C", b=3, print_level=0, ipopt_options=None, quat_mode="rotation"
+    experiment="C",
+    b=3,
+    print_level=0,
+    ipopt_options=None,
+    quat_mode="rotation",
+    cable_direction="free",
 ) -> JointNLP:
     """Build (or fetch from the cache) the NLP of one shape.
 
-    The cache key is (experiment, b, print_level, Ipopt options, quat_mode); everything
-    that differs between formations (initial and goal states, masses, cable lengths) is a
-    CasADi parameter, so one build serves any number of solves.
+    The cache key is (experiment, b, print_level, Ipopt options, quat_mode,
+    cable_direction); everything that differs between formations (initial and goal states,
+    masses, cable lengths) is a CasADi parameter, so one build serves any number of solves.
+    cable_direction "free": R19's free cable-force vectors; "along": each force on the load
+    is γ (r_i − r_L)/ℓ_i with a variable γ ≥ 0 (the cable pulls along itself), written
+    independently of jaxadmm's direction rows.
     """
     if quat_mode not in QUAT_MODES:
         raise ValueError(f"quat_mode must be one of {QUAT_MODES}")
-    key = _cache_key(experiment, b, print_level, ipopt_options, quat_mode)
+    if cable_direction not in CABLE_DIRECTIONS:
+        raise ValueError(f"cable_direction must be one of {CABLE_DIRECTIONS}")
+    key = _cache_key(experiment, b, print_level, ipopt_options, quat_mode, cable_direction)
     if key not in _NLP_CACHE:
         _NLP_CACHE[key] = _build(
-            EXPERIMENTS[experiment], int(b), int(print_level), dict(key[3]), quat_mode
+            EXPERIMENTS[experiment],
+            int(b),
+            int(print_level),
+            dict(key[3]),
+            quat_mode,
+            cable_direction,
         )
     return _NLP_CACHE[key]
 
 
 def _build(
-    ex: Experiment, b: int, print_level: int, ipopt_options: dict, quat_mode: str = "rotation"
+    ex: Experiment,
+    b: int,
+    print_level: int,
+    ipopt_options: dict,
+    quat_mode: str = "rotation",
+    cable_direction: str = "free",
 ) -> JointNLP:
     t0 = time.perf_counter()
     if ex.name == "A" and b != 2:
@@ -330,6 +369,7 @@ def _build(
         xl_idx[k] = take(nxl)
         for i in range(b):
             xa_idx[i, k] = take(nx)
+    gamma_idx = take(b, N - 1) if cable_direction == "along" else None
     nw = counter[0]
     w = ca.SX.sym("w", nw)
 
@@ -383,6 +423,10 @@ def _build(
             g.append(XA[i][k + 1] - _step_agent(ex, XA[i][k], UA[i][k], m_a[i], quat_mode))
         for i in range(b):
             g.append(UL[k][i * d : (i + 1) * d] + UA[i][k][ex.nact : ex.nact + d])
+        if gamma_idx is not None:  # along each cable: f_L,i = γ (r_i − r_L)/ℓ_i
+            for i in range(b):
+                along = W(gamma_idx[i, k]) * (XA[i][k][:d] - XL[k][:d]) / dc[i]
+                g.append(UL[k][i * d : (i + 1) * d] - along)
         kk = k + 1  # distance at knots 2..N
         if not (ex.terminal_goal and kk == N - 1):
             for i in range(b):
@@ -391,8 +435,13 @@ def _build(
         g.append(XL[N - 1] - xlg)
         for i in range(b):
             g.append(XA[i][N - 1] - xag[i])
+    n_eq = ca.vertcat(*g).shape[0]
+    if gamma_idx is not None:  # γ ≥ 0: the cables pull
+        g.append(W(gamma_idx))
     g = ca.vertcat(*g)
     ng = g.shape[0]
+    ubg = np.zeros(ng)
+    ubg[n_eq:] = np.inf
 
     nlp = {"x": w, "p": p, "f": J, "g": g}
     opts = {
@@ -411,7 +460,7 @@ def _build(
         b,
         solver,
         np.zeros(ng),
-        np.zeros(ng),
+        ubg,
         nw,
         p.shape[0],
         xl_idx,
@@ -422,6 +471,7 @@ def _build(
         cost_fn,
         g_fn,
         quat_mode,
+        gamma_idx,
     )
 
 
@@ -596,6 +646,7 @@ def solve_joint(
     ipopt_options=None,
     quat_mode="rotation",
     nlp: JointNLP | None = None,
+    cable_direction="free",
 ):
     """Solve one joint problem with Ipopt; the NLP of this shape is built once and cached.
 
@@ -609,9 +660,11 @@ def solve_joint(
     ex = EXPERIMENTS[experiment]
     if b is None:
         b = 2 if experiment == "A" else 3
-    fresh = nlp is None and not _is_cached(experiment, b, print_level, ipopt_options, quat_mode)
+    fresh = nlp is None and not _is_cached(
+        experiment, b, print_level, ipopt_options, quat_mode, cable_direction
+    )
     if nlp is None:
-        nlp = build_nlp(experiment, b, print_level, ipopt_options, quat_mode)
+        nlp = build_nlp(experiment, b, print_level, ipopt_options, quat_mode, cable_direction)
     prob = formation(
         experiment,
         b,
@@ -641,6 +694,7 @@ def solve_joint(
     stats = nlp.solver.stats()
     w = np.asarray(sol["x"]).ravel()
     gval = np.asarray(sol["g"]).ravel()
+    gval = np.where(np.isinf(nlp.ubg), np.minimum(gval, 0.0), gval)  # γ ≥ 0 rows: violations
     XL, UL, XA, UA = nlp.unpack_w(w, prob["xl0"], prob["xa0"])
     d = ex.dim
     cab = np.stack(
@@ -654,6 +708,7 @@ def solve_joint(
         agent=ex.agent,
         num_agents=b,
         cable_model="force",
+        cable_direction="along" if nlp.gamma_idx is not None else "free",
         integrator=ex.integrator,
         dt=ex.dt,
         N=ex.N,
@@ -684,8 +739,11 @@ def solve_joint(
     )
 
 
-def _is_cached(experiment, b, print_level, ipopt_options, quat_mode="rotation"):
-    return _cache_key(experiment, b, print_level, ipopt_options, quat_mode) in _NLP_CACHE
+def _is_cached(
+    experiment, b, print_level, ipopt_options, quat_mode="rotation", cable_direction="free"
+):
+    key = _cache_key(experiment, b, print_level, ipopt_options, quat_mode, cable_direction)
+    return key in _NLP_CACHE
 
 
 def to_result_npz(res: dict) -> dict:

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxadmm.app.config import body_models
+from jaxadmm.app.config import ConfigError, body_models
 from jaxadmm.core import costs
 from jaxadmm.core.arrays import host_array, host_stack
 from jaxadmm.models import (
@@ -45,7 +45,7 @@ def limits_from_config(config) -> envm.Limits:
         ceiling=lim["ceiling"] is not None,
         vertical_cylinders=len(ob["vertical"] or []),
         horizontal_cylinders=len(ob["horizontal"] or []),
-        tension=lim["taut_cables"],
+        tension=config.taut_cables,
         separation=lim["separation"] is not None,
     )
 
@@ -59,12 +59,34 @@ def environment_from_config(config, dtype) -> envm.Environment:
         floor=val(lim["floor"], -np.inf),
         ceiling=val(lim["ceiling"], np.inf),
         separation=val(lim["separation"], 0.0),
+        tension_min=lim["tension_min"],
         vertical=np.array(ob["vertical"] or np.zeros((0, 3))),
         horizontal=np.array(ob["horizontal"] or np.zeros((0, 3))),
         agent_clearance=config.clearance("agent"),
         load_clearance=config.clearance("load"),
         dtype=dtype,
     )
+
+
+TRIM_TOLERANCE = 1e-6  # m/s², rad/s²: the largest acceleration left at a hover trim
+
+
+def check_trim(config, hover: trim.Trim) -> None:
+    """A hover trim that did not converge, or that needs a taut cable to push, is a
+    ConfigError naming the formation (the team cannot hover in it as configured)."""
+    where = f"{config.source}: formation"
+    if not hover.residual <= TRIM_TOLERANCE:
+        raise ConfigError(
+            f"{where}: the hover trim did not converge (acceleration {hover.residual:.3g} left "
+            f"after {hover.iterations} iterations); the team cannot hover in this formation"
+        )
+    if config.taut_cables:
+        least = float(np.min(hover.tensions))
+        if least < config.limits["tension_min"] - TRIM_TOLERANCE:
+            raise ConfigError(
+                f"{where}: hovering in this formation needs a cable tension of {least:.3g} N, "
+                f"below limits.tension_min = {config.limits['tension_min']:g} N"
+            )
 
 
 def cable_lengths(config) -> np.ndarray:
@@ -156,6 +178,7 @@ def from_config(config):
         hover = trim.hover_trim(
             team, agent_params, load_params, offsets, masses, lo["mass"], gravity
         )
+        check_trim(config, hover)
     attitudes = (
         hover.attitudes
         if (hover is not None and p["hover_reference"])

@@ -109,16 +109,29 @@ def print_history(sol) -> None:
         )
 
 
+def stop_line(tests: dict) -> str:
+    """One line with the stop tests that define "converged" (summary.json's "stop_tests")."""
+    items = [
+        f"{name} {t['value']:.2e} {'<=' if t['passed'] else '>'} {t['tolerance']:.2e}"
+        f" ({'passed' if t['passed'] else 'failed'})"
+        for name, t in tests.items()
+    ]
+    return "stop tests: " + "; ".join(items)
+
+
 def cable_line(cables: dict) -> str:
     """One line on whether the plan's cables can be flown (summary.json's "cables")."""
     pull, ratio = cables["min_tension_n"], cables["max_off_axis_ratio"]
+    off, mismatch = cables["max_off_axis_n"], cables["max_end_mismatch_n"]
+    measured = (
+        f"least pull {pull:.3g} N; off-axis force up to {off:.3g} N, {ratio:.3g}x the pull; "
+        f"ends differ by up to {mismatch:.3g} N"
+    )
+    if cables.get("relaxed"):
+        return f'cables: relaxed cable forces (problem.cable_direction = "free"): not flyable ({measured})'
     if cables["realizable"]:
         return f"cables: every cable pulls along itself (least tension {pull:.3g} N)"
-    off, mismatch = cables["max_off_axis_n"], cables["max_end_mismatch_n"]
-    return (
-        f"cables: relaxed cable forces, not flyable (least pull {pull:.3g} N; off-axis force up "
-        f"to {off:.3g} N, {ratio:.3g}x the pull; ends differ by up to {mismatch:.3g} N)"
-    )
+    return f"cables: not flyable ({measured})"
 
 
 def cmd_solve(args) -> int:
@@ -165,6 +178,7 @@ def cmd_solve(args) -> int:
         f"  status {sol.status}; outer iterations {sol.outer_iterations}; cost {sol.cost:.6f};"
         f" max|c| {sol.max_violation:.2e}; cable length error {sol.max_cable_length_error_m:.2e}"
         f" m\n  compile {sol.compile_time_s:.2f} s, solve {sol.solve_time_s * 1e3:.1f} ms"
+        f"\n  {stop_line(sol.stop_tests)}"
         f"\n  {cable_line(sol.summary()['cables'])}"
         f"\n  wrote {out}/ (result.npz, summary.json, trajectories.png, violation.png)",
         flush=True,

@@ -79,11 +79,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "cable_model": F("str", "force", choices=CABLE_MODELS),
         "cable_direction": F(
             "str",
-            "free",
+            "along",
             choices=("along", "free"),
-            doc="force model: 'along' adds the cable-direction rows (each cable force pulls "
-            "along its cable: a flyable plan); 'free' is R19's relaxation (free force vectors, "
-            "plans may push or pull sideways)",
+            doc="force model: 'along' adds the cable-direction rows (each cable force acts "
+            "along its cable; with the taut-cable rows it pulls: a flyable plan); 'free' is "
+            "R19's relaxation (free force vectors: plans may push or pull sideways, not flyable)",
         ),
         "integrator": F("str", "rk3", choices=INTEGRATORS),
         "horizon": F("float", 5.0, **POS, doc="tf in seconds"),
@@ -214,6 +214,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
         "joint_penalty_initial": F("float", 1.0, **POS, doc="joint AL-iLQR: first penalty"),
         "joint_penalty_scaling": F("float", 10.0, low=1.0, doc="joint AL-iLQR: growth"),
+        "joint_penalty_max": F("float", 1e8, **POS, doc="joint AL-iLQR: largest penalty"),
         "joint_inner_max_iterations": F("int", 200, low=1, high=100000),
         "joint_inner_cost_tolerance": F("float", 1e-6, **POS),
         "joint_constraint_tolerance": F("float", 1e-6, **POS),
@@ -232,7 +233,20 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "separation": F(
             "float", None, optional=True, **POS, doc="least horizontal distance between agents (m)"
         ),
-        "taut_cables": F("bool", False, doc="tensions ≥ 0 (tension model)"),
+        "taut_cables": F(
+            "bool",
+            None,
+            optional=True,
+            doc="cables only pull: every tension ≥ tension_min (tension model; force model with "
+            "cable_direction 'along': the pull f·e along each cable). Absent: on, except under "
+            "the relaxation cable_direction = 'free', which has no tensions",
+        ),
+        "tension_min": F(
+            "float",
+            0.0,
+            **NONNEG,
+            doc="N, the least tension of a taut cable (a cable cannot push: not below 0)",
+        ),
     },
     "obstacles": {
         "vertical": F(
@@ -383,6 +397,20 @@ class Config:
         obstacles.inflation_scale × its radius + obstacles.inflation_margin."""
         ob = self.obstacles
         return ob["inflation_scale"] * getattr(self, body)["radius"] + ob["inflation_margin"]
+
+    @property
+    def relaxed_cables(self) -> bool:
+        """Whether the plan uses R19's relaxation (force model, cable_direction "free"): free
+        cable-force vectors that may push or pull sideways, not flyable."""
+        p = self.problem
+        return p["cable_model"] == "force" and p["cable_direction"] == "free"
+
+    @property
+    def taut_cables(self) -> bool:
+        """Whether the taut-cable rows (every tension ≥ limits.tension_min) are on:
+        limits.taut_cables, or when absent, on except under the relaxation."""
+        taut = self.limits["taut_cables"]
+        return not self.relaxed_cables if taut is None else taut
 
     def to_dict(self) -> dict:
         """Plain nested dict (copies); `from_dict(config.to_dict())` gives the same config."""
@@ -738,11 +766,12 @@ def _check_constraints(source, c):
     lo, hi = lim["floor"], lim["ceiling"]
     if lo is not None and hi is not None and lo >= hi:
         _fail(source, "limits.ceiling", f"{hi:g} must be above limits.floor {lo:g}")
-    if lim["taut_cables"] and p["cable_model"] != "tension":
+    if lim["taut_cables"] and p["cable_model"] == "force" and p["cable_direction"] == "free":
         _fail(
             source,
             "limits.taut_cables",
-            "needs problem.cable_model = \"tension\" (the force model has no tensions)",
+            'the relaxation problem.cable_direction = "free" has no tensions; use "along" '
+            "for taut cables",
         )
     for key in ("vertical", "horizontal"):
         rows = ob[key]

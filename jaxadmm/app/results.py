@@ -215,6 +215,8 @@ def summary(solution) -> dict:
     return {
         "status": solution.status,
         "converged": solution.converged,
+        "stop_tests": solution.stop_tests,
+        "presolve": solution.presolve,
         "method": solution.method,
         "outer_iterations": solution.outer_iterations,
         "solve_time_s": solution.solve_time_s,
@@ -247,6 +249,7 @@ def model_summary(config) -> dict:
         "agent": p["agent"],
         "num_agents": b,
         "cable_model": p["cable_model"],
+        "cable_direction": p["cable_direction"],
         "integrator": p["integrator"],
         "dt": config.dt,
         "N": p["knots"],

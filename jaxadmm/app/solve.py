@@ -21,7 +21,7 @@ from jaxadmm.app import build, cache
 from jaxadmm.app.config import METHODS, Config, ConfigError, from_dict
 from jaxadmm.core import auglag, ilqr
 from jaxadmm.core.status import Status
-from jaxadmm.team import admm, joint, rounds
+from jaxadmm.team import admm, duals, joint, rounds
 from jaxadmm.team import model as tm
 
 
@@ -34,7 +34,10 @@ class Solution:
     with max_violation and cost always; ADMM adds penalty, primal_residual, dual_residual,
     cable_length_error, inner_iterations (`admm.History`), the rounds primal_residual,
     agent_motion, cable_length_error, inner_iterations (`rounds.History`);
-    iterates: optional (iterate_load_states (K, N, 2d), iterate_agent_states (K, b, N, nx)).
+    iterates: optional (iterate_load_states (K, N, 2d), iterate_agent_states (K, b, N, nx));
+    stop_tests: the tests that define "converged" for the method, each {"value",
+    "tolerance", "passed"} at the returned iterate (`stop_tests`); presolve: the status label
+    of the presolve ADMM or the rounds started from (None without one).
     """
 
     method: str
@@ -55,6 +58,8 @@ class Solution:
     history: dict
     config: Config
     iterates: Any = None
+    stop_tests: dict = dataclasses.field(default_factory=dict)
+    presolve: str | None = None
 
     def summary(self) -> dict:
         """The summary.json fields (`results.summary`)."""
@@ -90,7 +95,7 @@ def joint_settings(config: Config) -> auglag.Settings:
         constraint_tolerance=s["joint_constraint_tolerance"],
         penalty_initial=s["joint_penalty_initial"],
         penalty_scaling=s["joint_penalty_scaling"],
-        penalty_max=s["penalty_max"],
+        penalty_max=s["joint_penalty_max"],
         inner=ilqr.Settings(cost_tolerance=s["joint_inner_cost_tolerance"]),
     )
 
@@ -199,7 +204,7 @@ def _solve(config: Config, method: str, progress: Callable | None) -> Solution:
     )
     (sol, XL, UL, XA, UA), t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
     outer = int(sol.outer_iterations)
-    return _solution(
+    out = _solution(
         config,
         method,
         int(sol.status),
@@ -215,6 +220,32 @@ def _solve(config: Config, method: str, progress: Callable | None) -> Solution:
         UA,
         {"max_violation": sol.violation_history[:outer], "cost": sol.cost_history[:outer]},
     )
+    out.stop_tests = stop_tests(config, method, sol)
+    return out
+
+
+def _test(value, tolerance) -> dict:
+    value, tolerance = float(value), float(tolerance)
+    return {"value": value, "tolerance": tolerance, "passed": bool(value <= tolerance)}
+
+
+def stop_tests(config: Config, method: str, sol) -> dict:
+    """The stop tests that define "converged" for `method`, at the returned iterate of `sol`
+    (NumPy leaves): ADMM's primal test max|c| ≤ constraint_tolerance and dual test
+    dual ≤ dual_tolerance·max(1, max|λ|) over the coupling rows (`duals.dual_scale`; the
+    ADMM stop also needs no inner line-search failure); the joint solve's max|c| ≤
+    joint_constraint_tolerance (with a converged inner solve); the rounds' max|c| ≤
+    constraint_tolerance."""
+    s = config.solver
+    if method == "joint":
+        return {"primal": _test(sol.max_violation, s["joint_constraint_tolerance"])}
+    if method == "rounds":
+        return {"primal": _test(sol.max_violation, s["constraint_tolerance"])}
+    peaks = [np.max(np.abs(np.asarray(a)), initial=0.0) for a in duals.coupling_rows(sol.lam)]
+    scale = max(1.0, *map(float, peaks))
+    dual = _test(sol.dual_residual, s["dual_tolerance"] * scale)
+    dual.update(relative_tolerance=s["dual_tolerance"], scale=scale)
+    return {"primal": _test(sol.primal_residual, s["constraint_tolerance"]), "dual": dual}
 
 
 def admm_solution(
@@ -225,14 +256,21 @@ def admm_solution(
     iterates = None
     if sol.iterates is not None:
         iterates = (np.asarray(sol.iterates[0][:K]), np.asarray(sol.iterates[1][:K]))
-    return _team_solution(config, method, sol, K, t_solve, t_compile, iterates)
+    out = _team_solution(config, method, sol, K, t_solve, t_compile, iterates)
+    out.stop_tests = stop_tests(config, method, sol)
+    if presolve_mode(config) != "none":
+        out.presolve = Status(int(sol.presolve_status)).label
+    return out
 
 
 def rounds_solution(
     config: Config, sol: rounds.Solution, t_solve: float, t_compile: float
 ) -> Solution:
     """A `Solution` (method "rounds") from a `rounds.Solution`."""
-    return _team_solution(config, "rounds", sol, int(sol.rounds), t_solve, t_compile)
+    out = _team_solution(config, "rounds", sol, int(sol.rounds), t_solve, t_compile)
+    out.stop_tests = stop_tests(config, "rounds", sol)
+    out.presolve = Status(int(sol.presolve_status)).label
+    return out
 
 
 def _team_solution(config, method, sol, K, t_solve, t_compile, iterates=None) -> Solution:

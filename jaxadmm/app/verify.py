@@ -28,6 +28,19 @@ def _cylinder_violation(P, rows, clearance, axes):
     return max(worst, 0.0)
 
 
+def _cable_model(config) -> dict:
+    """The fields of summary.json's "model" block that `cable_forces` reads."""
+    from jaxadmm.app.build import load_cable_mask  # NumPy, in a module that imports JAX
+
+    p = config.problem
+    return {
+        "dim": p["dim"],
+        "agent": p["agent"],
+        "cable_model": p["cable_model"],
+        "load_cable_mask": load_cable_mask(config).tolist(),
+    }
+
+
 def check_limits(solution, tolerance: float = 1e-3) -> dict:
     """Violations of every configured local constraint on the solution's arrays (knots 1..N-1;
     the initial knot is given). See the module docstring."""
@@ -63,8 +76,14 @@ def check_limits(solution, tolerance: float = 1e-3) -> dict:
                 gap = np.hypot(*(PA[i, :, :2] - PA[j, :, :2]).T)
                 worst = max(worst, float(np.max(lim["separation"] - gap)))
         items["separation"] = worst
-    if lim["taut_cables"] and p["cable_model"] == "tension":
-        items["tension"] = max(float(np.max(-UL)), float(np.max(-UA[..., n_act])), 0.0)
+    if c.taut_cables:
+        # the pulls at both ends (cable_forces; tensions in the tension model)
+        pull, _, on_load = cable_forces(
+            {"load_states": XL, "load_controls": UL, "agent_states": XA, "agent_controls": UA},
+            _cable_model(c),
+        )
+        ends = np.concatenate([pull[0].ravel(), pull[1][on_load].ravel()])
+        items["tension"] = max(float(np.max(lim["tension_min"] - ends)), 0.0)
     if p["load_terminal_goal"] or p["terminal_goal"]:
         goal = np.asarray(solution.config_goal())
         items["load_goal"] = float(np.max(np.abs(XL[-1, :d] - goal)))
@@ -126,7 +145,9 @@ def check_cables(arrays: dict, model: dict, tolerance: float = 1e-3) -> dict:
 
     -> {"min_tension_n": least pull (negative: a push), "max_off_axis_ratio": largest
     q / max(|p|, 1e-9), "max_off_axis_n": largest q, "max_end_mismatch_n": largest
-    |p_agent − p_load|, "realizable": all three hold, "tolerance": tolerance}.
+    |p_agent − p_load|, "realizable": all three hold, "tolerance": tolerance, "relaxed":
+    whether the plan was made under R19's relaxation (model cable_direction "free", force
+    model), whatever its numbers show}.
     """
     pull, off, on_load = cable_forces(arrays, model)
     judged = np.broadcast_to(np.stack([np.ones_like(on_load), on_load])[:, :, None], pull.shape)
@@ -146,4 +167,5 @@ def check_cables(arrays: dict, model: dict, tolerance: float = 1e-3) -> dict:
         "max_end_mismatch_n": float(np.max(mismatch, initial=0.0)),
         "realizable": bool(realizable),
         "tolerance": tolerance,
+        "relaxed": model["cable_model"] == "force" and model.get("cable_direction") == "free",
     }

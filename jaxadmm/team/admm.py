@@ -53,6 +53,7 @@ from jaxadmm.team.duals import (
     Duals,
     constraint_values,
     dual_residual,
+    dual_scale,
     max_abs,
     max_violation,
     update_multipliers,
@@ -64,7 +65,8 @@ from jaxadmm.team.subproblems import solve_agents, solve_load
 class Settings(NamedTuple):
     """Numbers of the ADMM solve (arrays; changing them does not recompile).
 
-    dual_tolerance: stop needs dual ≤ dual_tolerance·max(1, max|λ|).
+    dual_tolerance: stop needs dual ≤ dual_tolerance·max(1, max|λ|) (the coupling rows'
+    multipliers, `duals.dual_scale`).
     inner_iterations / inner_first_iterations: iLQR caps per subproblem and outer iteration.
     newton_penalty_ratio: the initial penalty of the Newton rows (force or tension equality of
     each cable) is penalty_initial·ratio; every other row starts at penalty_initial.
@@ -110,7 +112,8 @@ class Solution(NamedTuple):
     max_violation: () (distance in squared form), cable_length_error: () metres,
     primal_residual, dual_residual: () of the last outer iteration, status: (),
     outer_iterations: (), lam, mu: final Duals, history: History, iterates: (XL (K, N, nxL),
-    XA (K, b, N, nx)) per outer iteration when stored (zero past the end), else None."""
+    XA (K, b, N, nx)) per outer iteration when stored (zero past the end), else None,
+    presolve_status: () the presolve's `Status` (CONVERGED without one)."""
 
     XL: jax.Array
     UL: jax.Array
@@ -127,13 +130,15 @@ class Solution(NamedTuple):
     mu: Duals
     history: History
     iterates: Any
+    presolve_status: jax.Array
 
 
 class Iterate(NamedTuple):
     """The ADMM iterate: the trajectories XL: (N, nxL), UL: (N-1, nuL(+b·w)), XA: (b, N, nx),
     UA: (b, N-1, nu(+w)) (ADMM controls, copies included), the Duals lam and mu, primal,
     dual: () the residuals after the latest outer iteration (before the first: max violation
-    of the initial trajectories, ∞), changes: () int32 adaptive penalty changes so far."""
+    of the initial trajectories, ∞), changes: () int32 adaptive penalty changes so far,
+    presolve_status: () int32 the presolve's `Status` (CONVERGED without a presolve)."""
 
     XL: jax.Array
     UL: jax.Array
@@ -144,6 +149,7 @@ class Iterate(NamedTuple):
     primal: jax.Array
     dual: jax.Array
     changes: jax.Array
+    presolve_status: jax.Array
 
 
 class Trace(NamedTuple):
@@ -191,8 +197,9 @@ def init(
     presolve = {False: "none", True: "load"}.get(presolve, presolve)
     if presolve not in PRESOLVES:
         raise ValueError(f"presolve: must be one of {PRESOLVES}; got {presolve!r}")
+    presolve_status = jnp.int32(Status.CONVERGED)  # no presolve: nothing failed
     if presolve != "none":
-        X0, UL0, UA0 = presolve_load(team, data, UL0, UA0, cost=presolve)
+        X0, UL0, UA0, presolve_status = presolve_load(team, data, UL0, UA0, cost=presolve)
     XL0, XA0 = tm.simulate(team, data, UL0, UA0) if X0 is None else X0
     UL0, UA0 = extend_controls(team, UL0, UA0, XL0, XA0)
     c0 = constraint_values(team, data, XL0, UL0, XA0, UA0)
@@ -210,7 +217,16 @@ def init(
     if store_iterates:
         iterates = loop.buffers((XL0, XA0), max_outer_iterations, fill=0.0)
     state = Iterate(
-        XL0, UL0, XA0, UA0, lam0, mu0, max_violation(c0), jnp.asarray(jnp.inf, dtype), jnp.int32(0)
+        XL0,
+        UL0,
+        XA0,
+        UA0,
+        lam0,
+        mu0,
+        max_violation(c0),
+        jnp.asarray(jnp.inf, dtype),
+        jnp.int32(0),
+        jnp.asarray(presolve_status, jnp.int32),
     )
     return State(*loop.init(state, Trace(history, iterates)))
 
@@ -237,7 +253,7 @@ def _outer(team, data, settings, order, schedule, inner_max_iterations, progress
     primal = max_violation(c)
     dual = dual_residual(s.mu, c, c_half)
     lam = update_multipliers(s.lam, s.mu, c, settings.lambda_max)
-    lam_scale = jnp.maximum(1.0, max_abs(lam))
+    lam_scale = dual_scale(lam)
     if schedule == "geometric":
         factor = settings.penalty_scaling
         changes = s.changes
@@ -283,7 +299,7 @@ def _outer(team, data, settings, order, schedule, inner_max_iterations, progress
     )
     if progress:
         jax.debug.callback(progress, i, primal, dual, cost, penalty, L.X, A.X)
-    new = Iterate(L.X, L.U, A.X, A.U, lam, mu, primal, dual, changes)
+    new = Iterate(L.X, L.U, A.X, A.U, lam, mu, primal, dual, changes, s.presolve_status)
     return loop.Step(new, record, converged=done, finite=finite)
 
 
@@ -318,15 +334,17 @@ def step(
 
 
 def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
-    """The Solution of a state: status MAX_ITERATIONS if still RUNNING, model controls, cost,
-    the residuals of the last outer iteration (the initial ones before the first)."""
+    """The Solution of a state: status MAX_ITERATIONS if still RUNNING, model controls, cost
+    and residuals of the iterate kept (after a non-finite iteration the last finite one; the
+    initial ones before the first)."""
     s = loop.finish(s)
     x, h = s.state, s.history.history
     UL, UA = model_controls(team, x.UL, x.UA)
     cost = tm.team_cost(team, data, x.XL, UL, x.XA, UA)
     length_err = jnp.max(tm.cable_length_error(team, data, x.XL, x.XA))
-    # the residuals as recorded: after a non-finite iteration, that iteration's
-    primal, dual = loop.last((h.primal_residual, h.dual_residual), s, (x.primal, x.dual))
+    # the residuals of the iterate returned: after a non-finite iteration the last finite one
+    # (its trajectories, multipliers and residuals; the history keeps the non-finite row)
+    primal, dual = x.primal, x.dual
     return Solution(
         x.XL,
         UL,
@@ -343,6 +361,7 @@ def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
         x.mu,
         h,
         s.history.iterates,
+        x.presolve_status,
     )
 
 

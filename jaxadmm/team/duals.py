@@ -102,7 +102,7 @@ def constraint_values(team: tm.Team, data: tm.TeamData, XL, UL, XA, UA) -> Duals
         ga = jnp.zeros((team.num_agents, 0), XL.dtype)
     ha, haN = tm.all_agent_local(team, data, XA, UA)
     hl, hlN = tm.load_local(team, data.env, XL, UL)
-    align, pull = tm.all_direction_rows(team, XL, UL, XA)
+    align, pull = tm.all_direction_rows(team, XL, UL, XA, tm.tension_min(data.env))
     return Duals(
         Equalities(stage, terminal, gl, ga, copies, align), Inequalities(ha, haN, hl, hlN, pull)
     )
@@ -139,8 +139,27 @@ def update_multipliers(lam: Duals, mu: Duals, c: Duals, lambda_max) -> Duals:
     return Duals(eq, ineq)
 
 
+def coupling_rows(d: Duals) -> tuple:
+    """The equality rows that couple an agent with the load, the ones ADMM splits (stage,
+    terminal, copies, align), without the bodies' own goal rows. -> tuple of leaves."""
+    e = d.eq
+    return (e.stage, e.terminal, e.copies, e.align)
+
+
 def dual_residual(mu: Duals, c: Duals, c_half: Duals):
-    """max |μ∘(c − c_half)| over the equality (coupling) constraints. -> ()."""
+    """max |μ∘(c − c_half)| over the coupling equality rows (`coupling_rows`). -> ()."""
     return _largest(
-        jax.tree.map(lambda m, a, b: _peak(jnp.abs(m * (a - b))), mu.eq, c.eq, c_half.eq)
+        jax.tree.map(
+            lambda m, a, b: _peak(jnp.abs(m * (a - b))),
+            coupling_rows(mu),
+            coupling_rows(c),
+            coupling_rows(c_half),
+        )
     )
+
+
+def dual_scale(lam: Duals):
+    """The scale of the dual stop test, max(1, max |λ|) over the coupling rows (the goal and
+    inequality rows' multipliers, which can be far larger, would make the test vacuous). ->
+    ()."""
+    return jnp.maximum(1.0, _largest(jax.tree.map(lambda a: _peak(jnp.abs(a)), coupling_rows(lam))))

@@ -8,7 +8,8 @@ Every constraint is an inequality h ≤ 0 (handled by the augmented Lagrangian, 
 - vertical cylinder (x, y, ρ):       ρ + c − ‖(p_x, p_y) − (x, y)‖ ≤ 0
 - horizontal cylinder (x, z, ρ), its axis along y:  ρ + c − ‖(p_x, p_z) − (x, z)‖ ≤ 0
   with c = inflation_scale·(body radius) + inflation_margin, the body's clearance
-- taut cables (tension model):       −γ ≤ 0 for every tension the body carries
+- taut cables (tension model):       γ_min − γ ≤ 0 for every tension the body carries (the
+  force model's taut rows are the pull rows of `model.direction_rows`)
 - separation of agents i ≠ j:        s − ‖(p_i − p_j)_xy‖ ≤ 0
 
 State rows are not imposed at the fixed initial knot (k = 0), which no control can change.
@@ -31,7 +32,8 @@ from jaxadmm.core.arrays import host_array
 
 @dataclasses.dataclass(frozen=True)
 class Limits:
-    """Which local constraints exist (static; the counts fix the row layout)."""
+    """Which local constraints exist (static; the counts fix the row layout). tension: taut
+    cables (the tension model's rows here, the force model's pull rows in `model.py`)."""
 
     thrust: bool = False
     floor: bool = False
@@ -49,7 +51,7 @@ class Limits:
 class Environment(NamedTuple):
     """thrust_min, thrust_max, floor, ceiling, separation: (); vertical: (nv, 3) rows (x, y, ρ);
     horizontal: (nh, 3) rows (x, z, ρ); agent_clearance, load_clearance: () the inflation c of
-    each kind of body."""
+    each kind of body; tension_min: () γ_min of taut cables (N)."""
 
     thrust_min: jax.Array
     thrust_max: jax.Array
@@ -60,6 +62,7 @@ class Environment(NamedTuple):
     horizontal: jax.Array
     agent_clearance: jax.Array
     load_clearance: jax.Array
+    tension_min: jax.Array
 
 
 def environment(
@@ -72,6 +75,7 @@ def environment(
     horizontal=(),
     agent_clearance=0.0,
     load_clearance=0.0,
+    tension_min=0.0,
     dtype=None,
 ) -> Environment:
     a = lambda v: host_array(v, dtype)
@@ -86,6 +90,7 @@ def environment(
         rows(horizontal),
         a(agent_clearance),
         a(load_clearance),
+        a(tension_min),
     )
 
 
@@ -140,7 +145,7 @@ def agent_stage(limits: Limits, env: Environment, body, k, x, u, i, others):
         a = u[: body.n_act]
         rows += [env.thrust_min - a, a - env.thrust_max]
     if limits.tension and body.cable_model == "tension":
-        rows.append(-u[body.n_act :])
+        rows.append(env.tension_min - u[body.n_act :])
     return jnp.concatenate(rows)
 
 
@@ -159,7 +164,7 @@ def load_stage(limits: Limits, env: Environment, body, k, x, u):
     """The load's rows at stage knot k. -> (n_load,)."""
     rows = [_not_initial(k, position_rows(limits, env, body.position(x), env.load_clearance))]
     if limits.tension and body.cable_model == "tension":
-        rows.append(-u)
+        rows.append(env.tension_min - u)
     return jnp.concatenate(rows)
 
 

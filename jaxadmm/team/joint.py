@@ -91,7 +91,7 @@ class JointProblem:
         )
         if not t.along:
             return c.reshape(-1)
-        al, _ = jax.vmap(lambda i, x: tm.direction_rows(t, i, x, xl, ul))(
+        al, _ = jax.vmap(lambda i, x: tm.direction_rows(t, i, x, xl, ul, tm.tension_min(data.env)))(
             jnp.arange(t.num_agents), xa
         )
         return jnp.concatenate([c.reshape(-1), al.reshape(-1)])
@@ -102,7 +102,7 @@ class JointProblem:
             return jnp.zeros((0,), z.dtype)
         xl, xa = self.split_state(z)
         ul, ua = self.split_control(v)
-        _, pl = jax.vmap(lambda i, x: tm.direction_rows(t, i, x, xl, ul))(
+        _, pl = jax.vmap(lambda i, x: tm.direction_rows(t, i, x, xl, ul, tm.tension_min(data.env)))(
             jnp.arange(t.num_agents), xa
         )
         return pl.reshape(-1)

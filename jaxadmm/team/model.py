@@ -66,7 +66,8 @@ class Team:
 
     @property
     def pull_dim(self) -> int:
-        return 1 if self.along else 0
+        """Pull rows per agent and stage knot (1 with the direction rows and taut cables)."""
+        return 1 if self.along and self.limits.tension else 0
 
     @property
     def load_has_goal(self) -> bool:
@@ -144,17 +145,23 @@ def stage_coupling(team: Team, length, i, x_agent, u_agent, x_load, u_load):
     return jnp.concatenate([newton, distance_constraint(team, length, x_agent, x_load)[None]])
 
 
-def direction_rows(team: Team, i, x_agent, x_load, u_load):
+def tension_min(env):
+    """γ_min of the taut-cable rows: env.tension_min, 0 without an Environment. -> ()."""
+    return 0.0 if env is None else env.tension_min
+
+
+def direction_rows(team: Team, i, x_agent, x_load, u_load, least=0.0):
     """Cable-direction rows of agent i at a stage knot (force model with cable_direction
     "along"): a cable pulls along itself, so the force f = f_L,i of cable i on the load (the
-    load's columns of cable i) is γ e with γ ≥ 0 and e = d/‖d‖, d = r_i − r_L.
+    load's columns of cable i) is γ e with γ ≥ γ_min and e = d/‖d‖, d = r_i − r_L.
 
     alignment (equality): f × e (3-D: 3 rows, of rank 2; 2-D: the scalar f_x e_y − f_y e_x);
-    pull (inequality): −f·e ≤ 0. Unit e (not d/ℓ) keeps a row from being met by shortening
-    the cable. The agent's force is −f by the Newton rows. -> (align_dim,), (pull_dim,).
+    pull (inequality, with taut cables): γ_min − f·e ≤ 0 (least: γ_min). Unit e (not d/ℓ)
+    keeps a row from being met by shortening the cable. The agent's force is −f by the Newton
+    rows. -> (align_dim,), (pull_dim,).
     """
+    z = jnp.zeros((0,), x_agent.dtype)
     if not team.along:
-        z = jnp.zeros((0,), x_agent.dtype)
         return z, z
     start, width = cable_slice(team, i)
     f = jax.lax.dynamic_slice_in_dim(u_load, start, width)
@@ -164,16 +171,19 @@ def direction_rows(team: Team, i, x_agent, x_load, u_load):
         align = jnp.cross(f, e)
     else:
         align = (f[0] * e[1] - f[1] * e[0])[None]
-    return align, -(f @ e)[None]
+    pull = (least - f @ e)[None] if team.pull_dim else z
+    return align, pull
 
 
-def all_direction_rows(team: Team, XL, UL, XA):
+def all_direction_rows(team: Team, XL, UL, XA, least=0.0):
     """Every agent's direction rows over XL: (N, nxL), UL: (N-1, nuL) (model controls),
-    XA: (b, N, nx). -> (b, N-1, align_dim), (b, N-1, pull_dim)."""
+    XA: (b, N, nx); least: γ_min. -> (b, N-1, align_dim), (b, N-1, pull_dim)."""
     idx = jnp.arange(team.num_agents)
 
     def agent(i, X):
-        return jax.vmap(lambda x, xl, ul: direction_rows(team, i, x, xl, ul))(X[:-1], XL[:-1], UL)
+        return jax.vmap(lambda x, xl, ul: direction_rows(team, i, x, xl, ul, least))(
+            X[:-1], XL[:-1], UL
+        )
 
     return jax.vmap(agent)(idx, XA)
 

@@ -143,7 +143,8 @@ def presolve_load(
     the carried agents' costs (`TeamCarried`, cost "team"), the agents placed around it in the
     formation (positions and velocities of the load plus their offsets), their cable inputs set
     to the load's (and, for "team", their actuation to `carried_agents`' with level=True).
-    -> (XL, XA), UL, UA."""
+    -> (XL, XA), UL, UA, status (the presolve's AL-iLQR `Status`: a start, used whatever it
+    is, but reported)."""
     offsets = data.x0_agents[:, : team.dim] - data.x0_load[None, : team.dim]
     problem = TeamCarried(team) if cost == "team" else LoadAlone(team)
     agents = CarriedAgents(data.agents, data.x0_agents)
@@ -163,4 +164,4 @@ def presolve_load(
     UA = jnp.transpose(UA, (1, 0, 2))
     if cost != "team":  # the agents' own actuation guess is kept
         UA = UA.at[:, :, : team.agent.n_act].set(UA0[:, :, : team.agent.n_act])
-    return (pre.X, XA), pre.U, UA
+    return (pre.X, XA), pre.U, UA, pre.status

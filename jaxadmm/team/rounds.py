@@ -15,7 +15,8 @@ Start: `presolve.presolve_load` (the load alone, its agents carried in formation
    agent_motion = max |r_i − r_i^used| (the load's dynamics used the old positions, so this
    is its physical inconsistency).
 
-Stop when the violation ≤ constraint_tolerance (converged) or after max_rounds (RAL20: 3).
+Stop when the violation ≤ constraint_tolerance and every subproblem of the round converged
+(converged), or after max_rounds (RAL20: 3).
 Nothing but trajectories is communicated; multipliers stay inside each solve, so there are no
 team multipliers, penalties or dual residual to report. The rounds are `core.loop`'s loop;
 a round with a non-finite result stops it (status NONFINITE) with that round's trajectories
@@ -140,7 +141,8 @@ class History(NamedTuple):
     max_violation: the round's violation, max(primal_residual, agent_motion); cost;
     primal_residual: max violation of the team constraints; agent_motion: max |r_i − r_i^used|
     (metres); cable_length_error (metres); inner_iterations: the load's plus the slowest
-    agent's iLQR passes."""
+    agent's iLQR passes; subproblems_converged: 1 when the load's and every agent's AL-iLQR
+    solve of the round converged, else 0."""
 
     max_violation: jax.Array
     cost: jax.Array
@@ -148,12 +150,14 @@ class History(NamedTuple):
     agent_motion: jax.Array
     cable_length_error: jax.Array
     inner_iterations: jax.Array
+    subproblems_converged: jax.Array
 
 
 class Solution(NamedTuple):
     """XL: (N, nxL), UL: (N-1, nuL), XA: (b, N, nx), UA: (b, N-1, nu), cost: (),
     max_violation: () the last round's violation (∞ before the first), cable_length_error: ()
-    metres, status: (), rounds: () rounds done, history: History."""
+    metres, status: (), rounds: () rounds done, history: History, presolve_status: () the
+    load presolve's `Status`."""
 
     XL: jax.Array
     UL: jax.Array
@@ -165,6 +169,7 @@ class Solution(NamedTuple):
     status: jax.Array
     rounds: jax.Array
     history: History
+    presolve_status: jax.Array
 
 
 class _Iterate(NamedTuple):
@@ -213,6 +218,7 @@ def _round(team, data, settings, constraint_tolerance, al_iterations, inner_max_
     failed = (
         (L.status == Status.NONFINITE) | jnp.any(A.status == Status.NONFINITE) | ~jnp.isfinite(cost)
     )
+    solved = (L.status == Status.CONVERGED) & jnp.all(A.status == Status.CONVERGED)
     record = History(
         violation,
         cost,
@@ -220,11 +226,12 @@ def _round(team, data, settings, constraint_tolerance, al_iterations, inner_max_
         moved,
         jnp.max(tm.cable_length_error(team, data, L.X, A.X)),
         L.inner_iterations + jnp.max(A.inner_iterations),
+        solved.astype(cost.dtype),
     )
     return loop.Step(
         _Iterate(L.X, L.U, A.X, A.U, violation),
         record,
-        converged=violation <= constraint_tolerance,
+        converged=(violation <= constraint_tolerance) & solved,
         finite=~failed,
     )
 
@@ -245,7 +252,7 @@ def solve(
 ) -> Solution:
     """The rounds from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu), the presolve
     first. settings: every subproblem's AL-iLQR; constraint_tolerance: the stop test."""
-    (XL0, XA0), UL0, UA0 = presolve.presolve_load(team, data, UL0, UA0)
+    (XL0, XA0), UL0, UA0, presolve_status = presolve.presolve_load(team, data, UL0, UA0)
     dtype = XL0.dtype
     init = _Iterate(XL0, UL0, XA0, UA0, jnp.asarray(jnp.inf, dtype))
     scalar = jax.ShapeDtypeStruct((), dtype)
@@ -255,7 +262,7 @@ def solve(
     out = loop.iterate(
         step,
         init,
-        record=History(*[scalar] * 5, jax.ShapeDtypeStruct((), jnp.int32)),
+        record=History(*[scalar] * 5, jax.ShapeDtypeStruct((), jnp.int32), scalar),
         max_iterations=max_rounds,
         keep_finite=False,
     )
@@ -273,4 +280,5 @@ def solve(
         out.status,
         out.iteration,
         out.history,
+        presolve_status,
     )

@@ -59,7 +59,9 @@ class AgentSubproblem:
             cons.eq_residual(c, d.lam.stage[k], d.mu.stage[k]),
         ]
         if t.along:
-            al, pl = tm.direction_rows(t, d.index, x, d.XL[k], d.UL[k, : t.load.nu])
+            al, pl = tm.direction_rows(
+                t, d.index, x, d.XL[k], d.UL[k, : t.load.nu], tm.tension_min(d.env)
+            )
             parts.append(cons.eq_residual(al, d.lam.align[k], d.mu.align[k]))
             parts.append(cons.ineq_residual(pl, d.lam.pull[k], d.mu.pull[k]))
         if copy_width(t):
@@ -126,7 +128,10 @@ class LoadSubproblem:
         al = cons.eq_residual(c, d.lam.eq.stage[:, k], d.mu.eq.stage[:, k])
         parts = [t.load_problem.stage_residual(d.body, k, x, u), al.reshape(-1)]
         if t.along:
-            ar, pr = jax.vmap(lambda i, xa: tm.direction_rows(t, i, xa, x, u))(idx, d.XA[:, k])
+            least = tm.tension_min(d.env)
+            ar, pr = jax.vmap(lambda i, xa: tm.direction_rows(t, i, xa, x, u, least))(
+                idx, d.XA[:, k]
+            )
             parts.append(
                 cons.eq_residual(ar, d.lam.eq.align[:, k], d.mu.eq.align[:, k]).reshape(-1)
             )

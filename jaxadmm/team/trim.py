@@ -27,13 +27,15 @@ from jaxadmm.models import Quadrotor
 
 class Trim(NamedTuple):
     """UA: (b, nu) agent controls, UL: (nuL,) load control, attitudes: (b, 4) quaternions
-    (identity for point masses), residual: () max |acceleration| at the trim, iterations: ()."""
+    (identity for point masses), residual: () max |acceleration| at the trim, iterations: (),
+    tensions: (b,) each cable's pull γ_i (negative: the trim needs a push)."""
 
     UA: np.ndarray
     UL: np.ndarray
     attitudes: np.ndarray
     residual: float
     iterations: int
+    tensions: np.ndarray | None = None
 
 
 def tilt_quaternion(tilt):
@@ -164,4 +166,4 @@ def hover_trim(
         att = np.asarray(jax.vmap(tilt_quaternion)(jnp.asarray(tilt)))
     else:
         att = np.tile([1.0, 0.0, 0.0, 0.0], (team.num_agents, 1))
-    return Trim(UA, UL, att, float(np.max(np.abs(r))), it)
+    return Trim(UA, UL, att, float(np.max(np.abs(r))), it, np.asarray(tensions))

@@ -1,0 +1,388 @@
+"""ADMM's levers one at a time: each row toggles one solver setting of the shipped config and
+reports status, outer and inner iterations, solve time, cost, the gap to the joint optimum and
+whether the plan is flyable.
+
+Problems: R19 A, B, C (configs/r19_*.toml), RAL20 doorway and slot, RAL20 point-to-point with
+L = 3, 9 and 15 quadrotors. Every row is ADMM (method "admm", sequential, unless the row is the
+order lever), with `solver.max_outer_iterations = 300` and `solver.dual_tolerance = 1e-3` (the
+dual test on: the RAL20 configs ship with 1e6, which switches it off; r19_2di_2d ships with
+method "joint" and is solved with ADMM here all the same). "defaults" is that baseline; every
+other row changes ONE lever relative to it (turned off where the config has it on, on where it
+has it off; the setting column reads "config's -> row's"):
+
+1. penalty hold: solver.penalty_hold_iterations 50 <-> 0;
+2. Newton-row penalty: solver.newton_penalty_ratio 0.03 <-> 1;
+3. presolve: solver.presolve on (load or team) -> off; off -> on with presolve_cost "team";
+4. penalty schedule: "geometric" <-> "adaptive" (residual balancing, admm.Settings' defaults);
+5. order: method "admm-parallel" (agents first) instead of "admm";
+6. inner cost tolerance: <= 1e-5 (tight) -> 1e-3, otherwise -> 1e-6;
+7. inexact inner solves: solver.inner_max_iterations 5, inner_first_max_iterations 100;
+8. the R19 tuned schedule (configs/overlays/r19_tuned.toml) as a bundle, where the config is
+   not already that schedule (R19 B and C ship with it: no such row).
+
+Joint optimum per problem: the lower cost of the converged ones among (a) the joint AL-iLQR
+(`jaxadmm.team.joint.solve`, the config's joint settings, 300 outer iterations) from the
+config's initial guess and (b) the same joint solve warm-started from the controls of the
+baseline ADMM result. Gap = (cost - best) / best.
+
+Solves. An ADMM solve is `jaxadmm.solve(config, method)`'s (the same `admm_settings`,
+`admm_static` and `admm_solution`), but its executable is compiled once per problem and static
+arguments (order, schedule, presolve, caps) and reused by the rows that change only settings
+(arrays; as `common.loop_solves` does). Each new executable is first called once with
+tolerances that stop it after one outer iteration, so every timed call is a warm call: "solve
+[ms]" is one call after compilation, up to `block_until_ready`.
+
+    python experiments/admm_convergence.py [--out FILE]   # everything (tens of minutes)
+    python experiments/admm_convergence.py --quick        # R19 B: baseline and two levers
+                                                          # (the tests)
+    python experiments/admm_convergence.py --problems "R19 B" doorway
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import common
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxadmm.app import build
+from jaxadmm.app import solve as solver
+from jaxadmm.core.status import Status
+from jaxadmm.team import admm, joint
+from jaxadmm.team import model as tm
+
+common.enable_x64()
+
+# problem label -> (config name, overrides of the problem)
+PROBLEMS = {
+    "R19 A": ("r19_2di_2d", {}),
+    "R19 B": ("r19_3di_3d", {}),
+    "R19 C": ("r19_3quad", {}),
+    "doorway": ("ral20_doorway", {}),
+    "slot": ("ral20_slot", {}),
+    "p2p L=3": ("ral20_p2p", {("problem", "num_agents"): 3}),
+    "p2p L=9": ("ral20_p2p", {("problem", "num_agents"): 9}),
+    "p2p L=15": ("ral20_p2p", {("problem", "num_agents"): 15}),
+}
+MAX_OUTER = 300
+DUAL_TOLERANCE = 1e-3
+BASELINE = {
+    ("solver", "max_outer_iterations"): MAX_OUTER,
+    ("solver", "dual_tolerance"): DUAL_TOLERANCE,
+}
+# a problem whose budget had to be lowered to keep the full run short: label -> outer iterations
+CAPS: dict[str, int] = {}
+LEVERS = (
+    "penalty hold",
+    "Newton-row penalty",
+    "presolve",
+    "penalty schedule",
+    "order",
+    "inner tolerance",
+    "inexact inner",
+    "R19 tuned bundle",
+)
+QUICK = ("R19 B", ("penalty hold", "Newton-row penalty"))
+# tolerances that stop any ADMM solve after its first outer iteration (the warm-up call)
+STOP_AT_ONCE = dict(constraint_tolerance=1e300, dual_tolerance=1e300)
+
+
+def baseline_overrides(label):
+    """The problem's own overrides, then the baseline's budget and dual test."""
+    overrides = dict(PROBLEMS[label][1])
+    overrides.update(BASELINE)
+    if label in CAPS:
+        overrides[("solver", "max_outer_iterations")] = CAPS[label]
+    return overrides
+
+
+def _presolve_label(s):
+    return s["presolve_cost"] if s["presolve"] else "off"
+
+
+def lever(name, s):
+    """One lever relative to the baseline solver section s -> (setting, overrides, overlays),
+    or (setting, overrides, overlays, method) where it changes the method."""
+    S = "solver"
+    if name == "penalty hold":
+        new = 0 if s["penalty_hold_iterations"] > 0 else 50
+        return f"{s['penalty_hold_iterations']} -> {new}", {(S, "penalty_hold_iterations"): new}, ()
+    if name == "Newton-row penalty":
+        new = 1.0 if s["newton_penalty_ratio"] < 1.0 else 0.03
+        return f"{s['newton_penalty_ratio']:g} -> {new:g}", {(S, "newton_penalty_ratio"): new}, ()
+    if name == "presolve":
+        if s["presolve"]:
+            return f"{_presolve_label(s)} -> off", {(S, "presolve"): False}, ()
+        return "off -> team", {(S, "presolve"): True, (S, "presolve_cost"): "team"}, ()
+    if name == "penalty schedule":
+        old = s["penalty_schedule"]
+        new = "adaptive" if old == "geometric" else "geometric"
+        return f"{old} -> {new}", {(S, "penalty_schedule"): new}, ()
+    if name == "order":
+        return "admm -> admm-parallel", {}, (), "admm-parallel"
+    if name == "inner tolerance":
+        old = s["inner_cost_tolerance"]
+        new = 1e-3 if old <= 1e-5 else 1e-6
+        return f"{old:.0e} -> {new:.0e}", {(S, "inner_cost_tolerance"): new}, ()
+    if name == "inexact inner":
+        old = f"{s['inner_max_iterations']}/{s['inner_first_max_iterations'] or 'same'}"
+        overrides = {(S, "inner_max_iterations"): 5, (S, "inner_first_max_iterations"): 100}
+        return f"{old} -> 5/100 (cap/first cap)", overrides, ()
+    if name == "R19 tuned bundle":
+        return "r19_tuned.toml", {}, (common.R19_TUNED,)
+    raise ValueError(f"unknown lever {name!r}")
+
+
+def variant(label, name, base):
+    """The config and method of lever `name` on problem `label` -> (setting, config, method),
+    or None where the lever would not change the baseline config `base`."""
+    setting, overrides, overlays, method = (*lever(name, base.solver), "admm")[:4]
+    config_name = PROBLEMS[label][0]
+    all_overrides = baseline_overrides(label)
+    all_overrides.update(overrides)
+    # an overlay comes before the overrides: the baseline's budget and dual test still hold
+    config = common.load(config_name, overlays, all_overrides)
+    if method == "admm" and config.to_dict() == base.to_dict():
+        return None
+    return setting, config, method
+
+
+class Compiler:
+    """Compiled programs of one problem, by their static arguments."""
+
+    def __init__(self):
+        self.programs = {}
+
+    def get(self, key, lower, warm):
+        """The program under key (lower() -> compiled; warm(compiled): one untimed call),
+        -> (compiled, compile seconds, 0 when reused)."""
+        if key in self.programs:
+            return self.programs[key], 0.0
+        t0 = time.perf_counter()
+        compiled = lower().compile()
+        t_compile = time.perf_counter() - t0
+        warm(compiled)
+        self.programs[key] = compiled
+        return compiled, t_compile
+
+
+def admm_solve(config, method, programs: Compiler):
+    """`jaxadmm.solve(config, method)` for an ADMM method, the executable from `programs`.
+    -> jaxadmm.app.solve.Solution."""
+    with build.precision(config):
+        team, data, guess = build.from_config(config)
+        settings = solver.admm_settings(config)
+        static = solver.admm_static(config, method)
+        args = (data, guess.UL, guess.UA)
+        key = ("admm", team, tuple(sorted(static.items())))
+        stop = settings._replace(**STOP_AT_ONCE)
+        compiled, t_compile = programs.get(
+            key,
+            lambda: admm.solve.lower(team, *args, settings, **static),
+            lambda c: jax.block_until_ready(c(*args, stop)),
+        )
+        t0 = time.perf_counter()
+        sol = jax.block_until_ready(compiled(*args, settings))
+        t_solve = time.perf_counter() - t0
+        return solver.admm_solution(
+            config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile
+        )
+
+
+def joint_solve(config, programs: Compiler, UL0=None, UA0=None):
+    """The joint AL-iLQR of `config` from the initial controls (None: the config's guess).
+    -> dict(status, converged, cost, violation, outer, solve_ms)."""
+    s = config.solver
+    with build.precision(config):
+        team, data, guess = build.from_config(config)
+        settings = solver.joint_settings(config)
+        static = dict(
+            max_outer_iterations=s["max_outer_iterations"],
+            inner_max_iterations=s["joint_inner_max_iterations"],
+        )
+        dtype = guess.UL.dtype
+        UL0 = guess.UL if UL0 is None else jnp.asarray(UL0, dtype)
+        UA0 = guess.UA if UA0 is None else jnp.asarray(UA0, dtype)
+        key = ("joint", team, tuple(sorted(static.items())))
+        compiled, _ = programs.get(
+            key,
+            lambda: joint.solve.lower(team, data, UL0, UA0, settings, **static),
+            lambda c: None,
+        )
+        t0 = time.perf_counter()
+        sol, XL, UL, XA, UA = jax.block_until_ready(compiled(data, UL0, UA0, settings))
+        t_solve = time.perf_counter() - t0
+        violation = float(sol.max_violation)
+        status = int(sol.status)
+        return dict(
+            status=Status(status).label,
+            converged=status == Status.CONVERGED and bool(np.isfinite(violation)),
+            cost=float(tm.team_cost(team, data, XL, UL, XA, UA)),
+            violation=violation,
+            outer=int(sol.outer_iterations),
+            solve_ms=t_solve * 1e3,
+        )
+
+
+def best_joint(a, b):
+    """The lower cost of the converged joint solves a and b (both unconverged: the lower of
+    the two, flagged). -> (cost, which, converged)."""
+    runs = [(r["cost"], which) for which, r in (("default", a), ("warm", b)) if r["converged"]]
+    if runs:
+        cost, which = min(runs)
+        return cost, which, True
+    cost, which = min((a["cost"], "default"), (b["cost"], "warm"))
+    return cost, which, False
+
+
+def row(label, name, setting, sol):
+    inner = sol.history.get("inner_iterations", np.zeros(0, int))
+    return dict(
+        problem=label,
+        lever=name,
+        setting=setting,
+        method=sol.method,
+        status=sol.status,
+        converged=sol.converged,
+        outer=sol.outer_iterations,
+        inner=int(np.sum(inner)),
+        solve_ms=sol.solve_time_s * 1e3,
+        compile_s=sol.compile_time_s,
+        cost=sol.cost,
+        violation=sol.max_violation,
+        dual=float(sol.history["dual_residual"][-1]) if sol.outer_iterations else np.nan,
+        flyable=bool(sol.summary()["cables"]["realizable"]),
+    )
+
+
+def run_problem(label, levers, log=print):
+    """The baseline, the levers and the joint optimum of one problem -> (rows, joint)."""
+    programs = Compiler()
+    base = common.load(PROBLEMS[label][0], overrides=baseline_overrides(label))
+    t0 = time.perf_counter()
+    sol = admm_solve(base, "admm", programs)
+    rows = [row(label, "defaults", "as shipped", sol)]
+    log(f"{label}: defaults {sol.status} {sol.outer_iterations} ({time.perf_counter() - t0:.0f} s)")
+    baseline_controls = (sol.load_controls, sol.agent_controls)
+    for name in levers:
+        v = variant(label, name, base)
+        if v is None:
+            log(f"{label}: {name}: the config has it already, no row")
+            continue
+        setting, config, method = v
+        sol = admm_solve(config, method, programs)
+        rows.append(row(label, name, setting, sol))
+        log(
+            f"{label}: {name} {sol.status} {sol.outer_iterations} ({time.perf_counter() - t0:.0f} s)"
+        )
+    a = joint_solve(base, programs)
+    b = joint_solve(base, programs, *baseline_controls)
+    best, which, converged = best_joint(a, b)
+    joint_row = dict(
+        problem=label, default=a, warm=b, best=best, best_from=which, converged=converged
+    )
+    for r in rows:
+        r["joint_best"] = best
+        r["gap"] = (r["cost"] - best) / best
+    log(f"{label}: joint {a['cost']:.6f} / warm {b['cost']:.6f} ({time.perf_counter() - t0:.0f} s)")
+    return rows, joint_row
+
+
+def run(labels, levers=LEVERS, log=print):
+    rows, joints = [], []
+    for label in labels:
+        r, j = run_problem(label, levers, log)
+        rows += r
+        joints.append(j)
+    return rows, joints
+
+
+def title():
+    caps = "".join(f"; {k}: max_outer_iterations = {v} (capped)" for k, v in CAPS.items())
+    return (
+        f"ADMM levers, one at a time, against the config as shipped (every row: "
+        f"max_outer_iterations = {MAX_OUTER}, dual_tolerance = {DUAL_TOLERANCE:g}, the dual "
+        f"test on{caps})"
+    )
+
+
+def table(rows) -> str:
+    header = [
+        "problem",
+        "lever",
+        "setting",
+        "status",
+        "outer it.",
+        "inner it. (total)",
+        "solve [ms]",
+        "cost",
+        "gap to joint",
+        "flyable",
+    ]
+    cells = [
+        [
+            r["problem"],
+            r["lever"],
+            r["setting"],
+            r["status"],
+            str(r["outer"]),
+            str(r["inner"]),
+            f"{r['solve_ms']:.1f}",
+            f"{r['cost']:.6f}",
+            f"{100 * r['gap']:+.3f} %",
+            "yes" if r["flyable"] else "no",
+        ]
+        for r in rows
+    ]
+    return common.markdown_table(header, cells)
+
+
+def joint_table(joints) -> str:
+    header = ["problem", "joint (config's guess)", "joint (from ADMM defaults)", "best"]
+
+    def cell(j):
+        return f"{j['status']}, {j['outer']} it., {j['cost']:.6f}, {j['solve_ms']:.0f} ms"
+
+    cells = [
+        [
+            j["problem"],
+            cell(j["default"]),
+            cell(j["warm"]),
+            f"{j['best']:.6f} ({j['best_from']}{'' if j['converged'] else ', NOT converged'})",
+        ]
+        for j in joints
+    ]
+    return common.markdown_table(header, cells)
+
+
+def report(rows, joints) -> str:
+    return (
+        f"{title()}\n\n{table(rows)}\n\nJoint optimum (the lower converged cost; "
+        f"gap = (cost - best) / best):\n\n{joint_table(joints)}\n"
+    )
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="R19 B: defaults and two levers")
+    ap.add_argument("--problems", nargs="+", choices=tuple(PROBLEMS), default=tuple(PROBLEMS))
+    ap.add_argument("--out", help="also write the tables (Markdown) to this file")
+    args = ap.parse_args(argv)
+    if args.quick:
+        label, levers = QUICK
+        rows, joints = run((label,), levers)
+    else:
+        rows, joints = run(args.problems)
+    text = report(rows, joints)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text)
+    return rows, joints
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,117 @@
+"""experiments/admm_convergence.py: the levers' configs (every problem, no solve) and its quick
+mode (R19 B, the defaults and two levers, with the joint optimum)."""
+
+import math
+import sys
+
+import pytest
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import admm_convergence as ac  # noqa: E402
+import common  # noqa: E402
+
+COLUMNS = (
+    "problem",
+    "lever",
+    "setting",
+    "status",
+    "outer",
+    "inner",
+    "solve_ms",
+    "cost",
+    "gap",
+    "flyable",
+)
+
+
+@pytest.fixture(scope="module")
+def quick():
+    return ac.main(["--quick"])
+
+
+def _base(label):
+    return common.load(ac.PROBLEMS[label][0], overrides=ac.baseline_overrides(label))
+
+
+@pytest.mark.parametrize("label", tuple(ac.PROBLEMS))
+def test_every_lever_changes_one_thing_and_keeps_the_budget(label):
+    base = _base(label)
+    assert base.solver["dual_tolerance"] == 1e-3
+    assert base.solver["max_outer_iterations"] == ac.CAPS.get(label, 300)
+    names = []
+    for name in ac.LEVERS:
+        v = ac.variant(label, name, base)
+        if v is None:
+            continue
+        names.append(name)
+        setting, config, method = v
+        assert config.solver["dual_tolerance"] == 1e-3, (label, name)
+        assert config.solver["max_outer_iterations"] == base.solver["max_outer_iterations"]
+        assert config.problem == base.problem  # the problem is the same, only the solver
+        changed = {k for k in base.solver if config.solver[k] != base.solver[k]}
+        if name == "order":
+            assert method == "admm-parallel" and not changed
+        else:
+            assert method == "admm" and changed, (label, name)
+            assert "->" in setting or setting.endswith(".toml")
+    # every lever applies except the tuned bundle on the configs that ship with it
+    expected = [
+        n for n in ac.LEVERS if not (n == "R19 tuned bundle" and label in ("R19 B", "R19 C"))
+    ]
+    assert names == expected
+
+
+def test_levers_turn_the_config_s_setting_the_other_way():
+    A, B, door = _base("R19 A"), _base("R19 B"), _base("doorway")
+    assert ac.lever("penalty hold", A.solver)[1] == {("solver", "penalty_hold_iterations"): 50}
+    assert ac.lever("penalty hold", B.solver)[1] == {("solver", "penalty_hold_iterations"): 0}
+    assert ac.lever("presolve", A.solver)[0] == "off -> team"
+    assert ac.lever("presolve", door.solver)[0] == "load -> off"
+    assert ac.lever("inner tolerance", A.solver)[0] == "1e-04 -> 1e-06"
+    assert ac.lever("inner tolerance", door.solver)[0] == "1e-05 -> 1e-03"
+    assert ac.lever("penalty schedule", B.solver)[1] == {("solver", "penalty_schedule"): "adaptive"}
+
+
+def test_quick_rows(quick):
+    rows, joints = quick
+    assert [(r["problem"], r["lever"]) for r in rows] == [
+        ("R19 B", "defaults"),
+        ("R19 B", "penalty hold"),
+        ("R19 B", "Newton-row penalty"),
+    ]
+    assert [r["setting"] for r in rows] == ["as shipped", "50 -> 0", "0.03 -> 1"]
+    (joint,) = joints
+    best = joint["best"]
+    assert math.isfinite(best) and best > 0 and joint["converged"]
+    converged = [j["cost"] for j in (joint["default"], joint["warm"]) if j["converged"]]
+    assert best == min(converged)
+    for r in rows:
+        assert set(COLUMNS) <= set(r), set(COLUMNS) - set(r)
+        assert r["outer"] >= 1 and r["inner"] >= r["outer"]
+        assert r["solve_ms"] > 0 and math.isfinite(r["cost"]) and r["cost"] > 0
+        assert r["joint_best"] == best
+        assert r["gap"] == pytest.approx((r["cost"] - best) / best, rel=1e-12, abs=1e-15)
+        assert isinstance(r["flyable"], bool)
+    base = rows[0]
+    # the shipped R19 B: converged and flyable, near the joint optimum (ADMM reaches a local
+    # optimum of its own: within a few per cent)
+    assert base["status"] == "converged" and base["violation"] <= 1e-4 and base["flyable"]
+    assert -0.05 < base["gap"] < 0.05
+    # the table: a title naming the dual test, one line per row, gaps as printed
+    text = ac.report(rows, joints)
+    assert "dual_tolerance = 0.001" in text.splitlines()[0]
+    assert text.count("\n| R19 B |") == len(rows) + 1  # the rows and the joint table's
+    assert f"{100 * base['gap']:+.3f} %" in text
+
+
+def test_quick_defaults_match_jaxadmm_solve(quick):
+    """The script's compiled-once solve is jaxadmm.solve's."""
+    import jaxadmm
+
+    rows, _ = quick
+    sol = jaxadmm.solve(_base("R19 B"), "admm")
+    assert sol.outer_iterations == rows[0]["outer"]
+    assert sol.cost == pytest.approx(rows[0]["cost"], rel=1e-9)
+    assert int(sol.history["inner_iterations"].sum()) == rows[0]["inner"]
