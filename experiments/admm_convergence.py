@@ -30,17 +30,23 @@ Solves. An ADMM solve is `jaxadmm.solve(config, method)`'s (the same `admm_setti
 arguments (order, schedule, presolve, caps) and reused by the rows that change only settings
 (arrays; as `common.loop_solves` does). Each new executable is first called once with
 tolerances that stop it after one outer iteration, so every timed call is a warm call: "solve
-[ms]" is one call after compilation, up to `block_until_ready`.
+[ms]" is one call after compilation, up to `block_until_ready`. With several problems each
+runs in a child process of its own (`run_children`: a process keeps the memory maps of every
+program it compiled, and the whole study would exceed the kernel's limit in one process).
 
     python experiments/admm_convergence.py [--out FILE]   # everything (tens of minutes)
     python experiments/admm_convergence.py --quick        # R19 B: baseline and two levers
                                                           # (the tests)
-    python experiments/admm_convergence.py --problems "R19 B" doorway
+    python experiments/admm_convergence.py --problems "R19 B" doorway [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import pathlib
+import subprocess
+import tempfile
 import time
 
 import common
@@ -85,6 +91,7 @@ LEVERS = (
     "inexact inner",
     "R19 tuned bundle",
 )
+SCRIPT = pathlib.Path(__file__).resolve()
 QUICK = ("R19 B", ("penalty hold", "Newton-row penalty"))
 # tolerances that stop any ADMM solve after its first outer iteration (the warm-up call)
 STOP_AT_ONCE = dict(constraint_tolerance=1e300, dual_tolerance=1e300)
@@ -365,19 +372,54 @@ def report(rows, joints) -> str:
     )
 
 
+def run_children(labels, log=print):
+    """Each problem in its own process (this script with --problems LABEL --json FILE): a
+    process keeps the memory maps of every program it compiled (about a thousand per ADMM
+    program on CPU), and the whole study compiles more than the kernel's default limit of
+    65530 maps allows one process. -> (rows, joints, failed labels)."""
+    rows, joints, failed = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, label in enumerate(labels):
+            path = pathlib.Path(tmp) / f"{i}.json"
+            cmd = [common.PYTHON, str(SCRIPT), "--problems", label, "--json", str(path)]
+            rc = subprocess.run(cmd, check=False).returncode
+            if rc != 0 or not path.exists():
+                log(f"{label}: the child process failed (exit status {rc}); no rows")
+                failed.append(label)
+                continue
+            out = json.loads(path.read_text())
+            rows += out["rows"]
+            joints += out["joints"]
+    return rows, joints, failed
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="R19 B: defaults and two levers")
     ap.add_argument("--problems", nargs="+", choices=tuple(PROBLEMS), default=tuple(PROBLEMS))
     ap.add_argument("--out", help="also write the tables (Markdown) to this file")
+    ap.add_argument("--json", help="write the rows and joint optima (JSON) to this file")
+    ap.add_argument(
+        "--in-process",
+        action="store_true",
+        help="solve several problems in this process (default: one child process each)",
+    )
     args = ap.parse_args(argv)
+    failed = []
     if args.quick:
         label, levers = QUICK
         rows, joints = run((label,), levers)
-    else:
+    elif len(args.problems) == 1 or args.in_process:
         rows, joints = run(args.problems)
+    else:
+        rows, joints, failed = run_children(args.problems)
     text = report(rows, joints)
-    print(text)
+    if failed:
+        text += f"\nNo rows (the solve's process failed): {', '.join(failed)}\n"
+    if args.json:
+        common.dump_rows(args.json, {"rows": rows, "joints": joints})
+    else:
+        print(text)
     if args.out:
         with open(args.out, "w") as f:
             f.write(text)

@@ -69,7 +69,11 @@ def test_rows_vanish_when_free_and_hold_on_a_pulling_cable():
     assert [r.shape for r in tm.direction_rows(free, 0, xa, xl, u)] == [(0,), (0,)]
 
 
-def test_rounds_refuses_the_rows():
-    config = jaxadmm.load_config(DI3, ["problem.cable_direction=along"])
-    with pytest.raises(jaxadmm.ConfigError, match="problem.cable_direction"):
-        jaxadmm.solve(config, "rounds")
+def test_rounds_carry_the_rows():
+    """The rounds variant keeps the direction rows in both of its solves: its plan pulls
+    along every cable, whatever its cost (the rounds are Gauss-Seidel on rigidly pinned
+    bodies, far from the optimum here)."""
+    config = jaxadmm.load_config(DI3, ["problem.knots=5", "solver.max_rounds=2"])
+    sol = jaxadmm.solve(config, "rounds")
+    assert sol.status in ("converged", "iteration cap")
+    assert sol.summary()["cables"]["realizable"]

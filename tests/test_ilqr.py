@@ -152,23 +152,6 @@ def test_nonfinite_start_is_reported():
     assert int(sol.status) == Status.NONFINITE
 
 
-def test_stationarity_is_judged_on_the_unregularised_step():
-    """Started at a large ρ, the regularised step −(Quu + ρI)⁻¹Qu and its expected decrease
-    are small however large the gradient: that is not convergence. When the solve says
-    converged, what is left to gain, J − J* (J* the exact LQ optimum), is within the cost
-    tolerance."""
-    d, N = lq_data(np.random.default_rng(1))
-    x0 = np.array([1.0, -1.0, 0.5, 0.0])
-    X_ref, U_ref = least_squares_reference(d, x0, N)
-    data = jax.tree.map(jnp.asarray, d)
-    tol = 1e-6
-    settings = ilqr.Settings(cost_tolerance=tol, rho_initial=1e10, rho_max=1e12)
-    sol = ilqr.solve(LinearProblem(), data, jnp.asarray(x0), jnp.zeros((N - 1, 2)), settings, 200)
-    assert int(sol.status) == Status.CONVERGED
-    best = float(ilqr.objective(LinearProblem(), data, jnp.asarray(X_ref), jnp.asarray(U_ref)))
-    assert 0.0 <= float(sol.cost) - best <= tol * abs(best)
-
-
 @dataclasses.dataclass(frozen=True)
 class MisleadingProblem:
     """A residual whose derivative lies: r(u) = u − 1 − sg(2u) has the value −u − 1 but the

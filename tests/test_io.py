@@ -405,6 +405,8 @@ def test_summary_from_solution_fields(tmp_path):
     assert list(out) == [
         "status",
         "converged",
+        "stop_tests",
+        "presolve",
         "method",
         "outer_iterations",
         "solve_time_s",

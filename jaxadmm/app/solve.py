@@ -153,13 +153,6 @@ def solve(config: Config, method: str | None = None, progress: Callable | None =
         raise ConfigError(
             f"{config.source}: solver.method: must be one of {', '.join(METHODS)}; got {method!r}"
         )
-    p = config.problem
-    if method == "rounds" and p["cable_model"] == "force" and p["cable_direction"] == "along":
-        raise ConfigError(
-            f"{config.source}: problem.cable_direction: 'along' is not supported by method "
-            "rounds (its load rounds do not carry the direction rows); use admm, admm-parallel "
-            "or joint"
-        )
     with build.precision(config):
         return _solve(config, method, progress)
 

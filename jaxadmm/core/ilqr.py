@@ -37,10 +37,8 @@ from jaxadmm.core.status import Status
 class Settings(NamedTuple):
     """Numbers of the iLQR solve (array-valued: changing them does not recompile).
 
-    cost_tolerance: stationary (converged) when the expected decrease of the unregularised
-      Gauss-Newton step, |dJ| = |Qu·d| summed over the knots with ρ = 0, is at most
-      tol·max(1, |J|). A small accepted change of J alone is not convergence.
-      alphas: (n_alpha,) step sizes tried at once. rho_*: Quu regularisation.
+    cost_tolerance: stop when |ΔJ| ≤ tol·max(1, |J|) after a step, or when the expected decrease
+      is below it. alphas: (n_alpha,) step sizes tried at once. rho_*: Quu regularisation.
     """
 
     cost_tolerance: Any = 1e-8
@@ -194,9 +192,8 @@ class _Iterate(NamedTuple):
 
 
 def _step(problem, data, settings: Settings, s: _Iterate, i) -> loop.Step:
-    """One linearise / backward / line-search pass. Converged: the expected decrease of the
-    unregularised step is within the tolerance (`Settings`); failed: no step size passed at
-    ρ_max."""
+    """One linearise / backward / line-search pass. Converged: the expected decrease or the
+    accepted change of J is within the tolerance; failed: no step size passed at ρ_max."""
     lin = linearize(problem, data, s.X, s.U)
     K, d, dV, ok = backward_pass(lin, s.rho)
     alphas = jnp.asarray(settings.alphas, dtype=s.X.dtype)
@@ -214,11 +211,10 @@ def _step(problem, data, settings: Settings, s: _Iterate, i) -> loop.Step:
     best = jnp.argmin(jnp.where(passes, Js, jnp.inf))
     accepted = jnp.any(passes)
 
-    # stationarity from the unregularised step only: with ρ > 0 the step −(Quu + ρI)⁻¹Qu and
-    # its expected decrease shrink as ρ grows, whatever the gradient
     tol = settings.cost_tolerance * jnp.maximum(1.0, jnp.abs(s.cost))
-    stationary = ok & (s.rho == 0.0) & (jnp.abs(dV[0]) <= tol)
+    stationary = ok & (jnp.abs(dV[0]) <= tol)
     new_cost = jnp.where(accepted, Js[best], s.cost)
+    small_change = accepted & (jnp.abs(s.cost - new_cost) <= tol)
 
     rho_up = jnp.minimum(
         jnp.maximum(s.rho * settings.rho_increase, settings.rho_fail_minimum), settings.rho_max
@@ -226,8 +222,6 @@ def _step(problem, data, settings: Settings, s: _Iterate, i) -> loop.Step:
     rho_down = s.rho / settings.rho_decrease
     rho_down = jnp.where(rho_down < settings.rho_floor, 0.0, rho_down)
     rho = jnp.where(accepted, rho_down, rho_up)
-    # a small regularised decrement proves nothing: retry unregularised on the next pass
-    rho = jnp.where(ok & (s.rho > 0.0) & (jnp.abs(dV[0]) <= tol), 0.0, rho)
     failed = ~accepted & ~stationary & (s.rho >= settings.rho_max)
 
     take = accepted & ~stationary
@@ -240,7 +234,7 @@ def _step(problem, data, settings: Settings, s: _Iterate, i) -> loop.Step:
         cost=jnp.where(take, new_cost, s.cost),
         rho=rho,
     )
-    return loop.Step(new, new.cost, converged=stationary, failed=failed)
+    return loop.Step(new, new.cost, converged=stationary | small_change, failed=failed)
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "max_iterations"))

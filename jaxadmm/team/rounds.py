@@ -4,12 +4,13 @@ a few communication rounds (method "rounds").
 Start: `presolve.presolve_load` (the load alone, its agents carried in formation). One round:
 
 1. the load, the agents' latest trajectories fixed: min J_L s.t. ‖r_i − r_L‖² = ℓ_i² at every
-   knot (its cable directions toward the fixed agents), its goal and its local constraints;
+   knot (its cable directions toward the fixed agents; with cable_direction "along", its
+   cable forces along them and pulling), its goal and its local constraints;
    an AL-iLQR solve (`auglag.py`) to convergence with its own multipliers;
 2. every agent at once (one `vmap`), the new load fixed: min J_i s.t. the distance to the load,
-   its cable input equal to the load's (tension γ_A,i = γ_L,i, or force f_A,i = −f_L,i) and
-   its local constraints (separation against the other agents' previous trajectories); AL-iLQR
-   to convergence, its own multipliers;
+   its cable input equal to the load's (tension γ_A,i = γ_L,i, or force f_A,i = −f_L,i; with
+   "along", also its cable along that force) and its local constraints (separation against
+   the other agents' previous trajectories); AL-iLQR to convergence, its own multipliers;
 3. the round's violation: the larger of every team constraint on the new trajectories
    (primal_residual) and the motion of the agents since the load's solve,
    agent_motion = max |r_i − r_i^used| (the load's dynamics used the old positions, so this
@@ -53,7 +54,8 @@ class LoadRoundData(NamedTuple):
 class LoadRound(presolve.LoadAlone):
     """The load's constrained problem with the agents fixed (an `auglag` problem): the costs,
     local constraints and goal of `presolve.LoadAlone`, the cable directions toward the fixed
-    agents, and the distances to them as equality constraints."""
+    agents, and the distances to them as equality constraints; with cable_direction "along",
+    the direction rows toward them (`model.direction_rows`)."""
 
     def dynamics(self, d: LoadRoundData, k, x, u):
         t = self.team
@@ -64,8 +66,23 @@ class LoadRound(presolve.LoadAlone):
         delta = d.P[:, k] - x[None, : self.team.dim]
         return jnp.sum(delta**2, axis=1) - d.lengths**2
 
+    def _direction_rows(self, d: LoadRoundData, k, x, u):
+        t = self.team
+        least = tm.tension_min(d.env)
+        align, pull = jax.vmap(lambda i, p: tm.direction_rows(t, i, p, x, u, least))(
+            jnp.arange(t.num_agents), d.P[:, k]
+        )
+        return align.reshape(-1), pull.reshape(-1)
+
     def stage_eq(self, d: LoadRoundData, k, x, u):
-        return self._distances(d, k, x)
+        return jnp.concatenate([self._distances(d, k, x), self._direction_rows(d, k, x, u)[0]])
+
+    def stage_ineq(self, d: LoadRoundData, k, x, u):
+        t = self.team
+        pull = self._direction_rows(d, k, x, u)[1]
+        if not t.limits.any:
+            return pull
+        return jnp.concatenate([envm.load_stage(t.limits, d.env, t.load, k, x, u), pull])
 
     def terminal_eq(self, d: LoadRoundData, x):
         return jnp.concatenate([self._distances(d, -1, x), super().terminal_eq(d, x)])
@@ -103,9 +120,17 @@ class AgentRound:
 
     def stage_eq(self, d: AgentRoundData, k, x, u):
         t = self.team
-        return jnp.concatenate(
-            [u[t.agent.n_act :] - d.cable[k], tm.distance_constraint(t, d.length, x, d.XL[k])[None]]
-        )
+        rows = [
+            u[t.agent.n_act :] - d.cable[k],
+            tm.distance_constraint(t, d.length, x, d.XL[k])[None],
+        ]
+        if t.along:  # its cable along the load's force on it: f_L,i × e_i = 0
+            start, width = tm.cable_slice(t, d.index)
+            u_load = jax.lax.dynamic_update_slice_in_dim(
+                jnp.zeros((t.load.nu,), x.dtype), -d.cable[k], start, 0
+            )
+            rows.append(tm.direction_rows(t, d.index, x, d.XL[k], u_load)[0])
+        return jnp.concatenate(rows)
 
     def stage_ineq(self, d: AgentRoundData, k, x, u):
         t = self.team
