@@ -24,7 +24,7 @@ from jaxadmm.app import plots, results
 EXPERIMENTS = {
     "A": (
         "r19_2di_2d",
-        "not converged at 30 outer iterations, max|c| ≈ 6e-3 (both variants); "
+        "not converged at 30 outer iterations, max\\|c\\| ≈ 6e-3 (both variants); "
         "ADMM 0.76 s, parallel 2.56 s, joint 0.16 s",
     ),
     "B": (
@@ -33,7 +33,7 @@ EXPERIMENTS = {
     ),
     "C": (
         "r19_3quad",
-        "sequential converged in 5 (max|c| ≈ 7e-4); parallel did not converge; "
+        "sequential converged in 5 (max\\|c\\| ≈ 7e-4); parallel did not converge; "
         "ADMM 6.52 s, joint 18.19 s",
     ),
 }

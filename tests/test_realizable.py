@@ -65,9 +65,18 @@ def test_every_shipped_config_asks_for_cables_that_pull_along_themselves(path):
         assert (team.align_dim, team.pull_dim) == (3 if team.dim == 3 else 1, 1)
 
 
-def test_the_builtin_default_too():
+def test_the_builtin_default_solve_is_converged_and_flyable():
+    """What `jaxadmm solve` does with no arguments: ADMM converges with both stop tests, every
+    cable pulls along itself, and the plan re-simulates with its forces rebuilt from tensions."""
     config = jaxadmm.load_config()
     assert not config.relaxed_cables and config.taut_cables
+    sol = jaxadmm.solve(config)
+    assert sol.method == "admm" and sol.converged, sol.status
+    assert set(sol.stop_tests) == {"primal", "dual"}
+    assert all(t["passed"] for t in sol.stop_tests.values())
+    cables = sol.summary()["cables"]
+    assert cables["realizable"] and not cables["relaxed"], cables
+    assert resimulated_error(sol) <= STATE_TOLERANCE
 
 
 CASES = {
@@ -154,3 +163,19 @@ def test_realizable_optimum_agrees_with_casadi_ipopt(solved):
     assert res["success"] and res["max_violation"] < 1e-6
     assert res["cost"] == pytest.approx(solved["force-quad-joint"].cost, rel=1e-4)
     assert verify.check_cables(res, res["model"])["realizable"]
+
+
+def test_cli_flags_the_relaxation_whatever_its_numbers():
+    from jaxadmm.app import cli
+
+    base = dict(
+        min_tension_n=2.0,
+        max_off_axis_ratio=0.0,
+        max_off_axis_n=0.0,
+        max_end_mismatch_n=0.0,
+        realizable=True,
+    )
+    relaxed = cli.cable_line(dict(base, relaxed=True))
+    assert "relaxed cable forces" in relaxed and "not flyable" in relaxed
+    assert "pulls along itself" in cli.cable_line(dict(base, relaxed=False))
+    assert "not flyable" in cli.cable_line(dict(base, relaxed=False, realizable=False))
