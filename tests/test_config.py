@@ -928,6 +928,22 @@ def test_builtin_default_is_the_shipped_3quad_config():
 
 OVERLAYS = ROOT / "configs" / "overlays"
 R19_CONFIGS = (DI2, DI3, QUAD)
+
+
+def _report_sets(*schedule):
+    """The --set list of an r19_report_*.toml overlay: the report's relaxation, its own ADMM
+    schedule, and the shipped config's schedule undone."""
+    relaxed = ["problem.cable_direction=free", "limits.taut_cables=false", "solver.method=admm"]
+    undone = [
+        "solver.newton_penalty_ratio=1.0",
+        "solver.penalty_hold_iterations=0",
+        "solver.penalty_max=1e8",
+        "solver.presolve=false",
+        "solver.presolve_cost=load",
+    ]
+    return [*relaxed, *schedule, *undone]
+
+
 # each shipped overlay: the configs it is meant for (None: the built-in default) and the --set
 # list it replaces (as the experiments and jaxadmm.app.batch wrote it)
 SHIPPED_OVERLAYS = {
@@ -975,10 +991,7 @@ SHIPPED_OVERLAYS = {
     "r19_relaxed.toml": (R19_CONFIGS, ["problem.cable_direction=free"]),
     "r19_report_3quad.toml": (
         (QUAD,),
-        [
-            "problem.cable_direction=free",
-            "limits.taut_cables=false",
-            "solver.method=admm",
+        _report_sets(
             "solver.max_outer_iterations=30",
             "solver.constraint_tolerance=1e-3",
             "solver.penalty_initial=1e-6",
@@ -986,19 +999,11 @@ SHIPPED_OVERLAYS = {
             "solver.inner_max_iterations=100",
             "solver.inner_cost_tolerance=1e-2",
             "solver.initial_guess=static",
-            "solver.newton_penalty_ratio=1.0",
-            "solver.penalty_hold_iterations=0",
-            "solver.penalty_max=1e8",
-            "solver.presolve=false",
-            "solver.presolve_cost=load",
-        ],
+        ),
     ),
     "r19_report_3di_3d.toml": (
         (DI3,),
-        [
-            "problem.cable_direction=free",
-            "limits.taut_cables=false",
-            "solver.method=admm",
+        _report_sets(
             "solver.max_outer_iterations=30",
             "solver.constraint_tolerance=1e-4",
             "solver.penalty_initial=1.0",
@@ -1007,19 +1012,11 @@ SHIPPED_OVERLAYS = {
             "solver.inner_cost_tolerance=1e-4",
             "solver.initial_guess=uniform",
             "solver.seed=0",
-            "solver.newton_penalty_ratio=1.0",
-            "solver.penalty_hold_iterations=0",
-            "solver.penalty_max=1e8",
-            "solver.presolve=false",
-            "solver.presolve_cost=load",
-        ],
+        ),
     ),
     "r19_report_2di_2d.toml": (
         (DI2,),
-        [
-            "problem.cable_direction=free",
-            "limits.taut_cables=false",
-            "solver.method=admm",
+        _report_sets(
             "solver.max_outer_iterations=30",
             "solver.constraint_tolerance=1e-4",
             "solver.penalty_initial=1.0",
@@ -1028,12 +1025,7 @@ SHIPPED_OVERLAYS = {
             "solver.inner_cost_tolerance=1e-4",
             "solver.initial_guess=constant",
             "solver.initial_control=5.0",
-            "solver.newton_penalty_ratio=1.0",
-            "solver.penalty_hold_iterations=0",
-            "solver.penalty_max=1e8",
-            "solver.presolve=false",
-            "solver.presolve_cost=load",
-        ],
+        ),
     ),
     "batch_perturbed.toml": (
         (None, QUAD, DI3),

@@ -21,7 +21,7 @@ from jaxadmm.app import build, cache
 from jaxadmm.app.config import METHODS, Config, ConfigError, from_dict
 from jaxadmm.core import auglag, ilqr
 from jaxadmm.core.status import Status
-from jaxadmm.team import admm, duals, joint, rounds
+from jaxadmm.team import admm, joint, rounds
 from jaxadmm.team import model as tm
 
 
@@ -234,8 +234,7 @@ def stop_tests(config: Config, method: str, sol) -> dict:
         return {"primal": _test(sol.max_violation, s["joint_constraint_tolerance"])}
     if method == "rounds":
         return {"primal": _test(sol.max_violation, s["constraint_tolerance"])}
-    peaks = [np.max(np.abs(np.asarray(a)), initial=0.0) for a in duals.coupling_rows(sol.lam)]
-    scale = max(1.0, *map(float, peaks))
+    scale = float(sol.dual_scale)
     dual = _test(sol.dual_residual, s["dual_tolerance"] * scale)
     dual.update(relative_tolerance=s["dual_tolerance"], scale=scale)
     return {"primal": _test(sol.primal_residual, s["constraint_tolerance"]), "dual": dual}

@@ -28,19 +28,6 @@ def _cylinder_violation(P, rows, clearance, axes):
     return max(worst, 0.0)
 
 
-def _cable_model(config) -> dict:
-    """The fields of summary.json's "model" block that `cable_forces` reads."""
-    from jaxadmm.app.build import load_cable_mask  # NumPy, in a module that imports JAX
-
-    p = config.problem
-    return {
-        "dim": p["dim"],
-        "agent": p["agent"],
-        "cable_model": p["cable_model"],
-        "load_cable_mask": load_cable_mask(config).tolist(),
-    }
-
-
 def check_limits(solution, tolerance: float = 1e-3) -> dict:
     """Violations of every configured local constraint on the solution's arrays (knots 1..N-1;
     the initial knot is given). See the module docstring."""
@@ -77,10 +64,12 @@ def check_limits(solution, tolerance: float = 1e-3) -> dict:
                 worst = max(worst, float(np.max(lim["separation"] - gap)))
         items["separation"] = worst
     if c.taut_cables:
+        from jaxadmm.app.results import model_summary  # summary.json's "model" block
+
         # the pulls at both ends (cable_forces; tensions in the tension model)
         pull, _, on_load = cable_forces(
             {"load_states": XL, "load_controls": UL, "agent_states": XA, "agent_controls": UA},
-            _cable_model(c),
+            model_summary(c),
         )
         ends = np.concatenate([pull[0].ravel(), pull[1][on_load].ravel()])
         items["tension"] = max(float(np.max(lim["tension_min"] - ends)), 0.0)

@@ -113,7 +113,8 @@ class Solution(NamedTuple):
     primal_residual, dual_residual: () of the last outer iteration, status: (),
     outer_iterations: (), lam, mu: final Duals, history: History, iterates: (XL (K, N, nxL),
     XA (K, b, N, nx)) per outer iteration when stored (zero past the end), else None,
-    presolve_status: () the presolve's `Status` (CONVERGED without one)."""
+    presolve_status: () the presolve's `Status` (CONVERGED without one), dual_scale: () the
+    scale of the dual stop test at the returned multipliers (`duals.dual_scale`)."""
 
     XL: jax.Array
     UL: jax.Array
@@ -131,6 +132,7 @@ class Solution(NamedTuple):
     history: History
     iterates: Any
     presolve_status: jax.Array
+    dual_scale: jax.Array
 
 
 class Iterate(NamedTuple):
@@ -362,6 +364,7 @@ def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
         h,
         s.history.iterates,
         x.presolve_status,
+        dual_scale(x.lam),
     )
 
 
