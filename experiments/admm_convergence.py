@@ -23,7 +23,9 @@ has it off; the setting column reads "config's -> row's"):
 Joint optimum per problem: the lower cost of the converged ones among (a) the joint AL-iLQR
 (`jaxadmm.team.joint.solve`, the config's joint settings, 300 outer iterations) from the
 config's initial guess and (b) the same joint solve warm-started from the controls of the
-baseline ADMM result. Gap = (cost - best) / best.
+baseline ADMM result. Gap = (cost - best) / best. Stationarity: the plan's first-order
+certificate (`jaxadmm.team.optimality`: relative stationarity with least-squares multipliers)
+and whether it meets solver.optimality_tolerance, whatever the row's status.
 
 Solves. An ADMM solve is `jaxadmm.solve(config, method)`'s (the same `admm_settings`,
 `admm_static` and `admm_solution`), but its executable is compiled once per problem and static
@@ -57,7 +59,7 @@ import numpy as np
 from jaxadmm.app import build
 from jaxadmm.app import solve as solver
 from jaxadmm.core.status import Status
-from jaxadmm.team import admm, joint
+from jaxadmm.team import admm, joint, optimality
 from jaxadmm.team import model as tm
 
 common.enable_x64()
@@ -194,9 +196,25 @@ def admm_solve(config, method, programs: Compiler):
         t0 = time.perf_counter()
         sol = jax.block_until_ready(compiled(*args, settings))
         t_solve = time.perf_counter() - t0
-        return solver.admm_solution(
+        out = solver.admm_solution(
             config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile
         )
+        out.optimality = certificate(config, team, data, sol.UL, sol.UA, programs)
+        return out
+
+
+def certificate(config, team, data, UL, UA, programs: Compiler) -> dict:
+    """The plan's first-order certificate (`jaxadmm.app.solve.certificate`'s test), its
+    executable from `programs`. -> {"value", "tolerance", "passed"}."""
+    tol = jnp.asarray(config.solver["constraint_tolerance"], UL.dtype)
+    compiled, _ = programs.get(
+        ("certificate", team),
+        lambda: jax.jit(optimality.certify, static_argnums=0).lower(team, data, UL, UA, tol),
+        lambda c: None,
+    )
+    relative = float(compiled(data, UL, UA, tol).relative)
+    tolerance = config.solver["optimality_tolerance"]
+    return {"value": relative, "tolerance": tolerance, "passed": relative <= tolerance}
 
 
 def joint_solve(config, programs: Compiler, UL0=None, UA0=None):
@@ -262,6 +280,8 @@ def row(label, name, setting, sol):
         violation=sol.max_violation,
         dual=float(sol.history["dual_residual"][-1]) if sol.outer_iterations else np.nan,
         flyable=bool(sol.summary()["cables"]["realizable"]),
+        stationarity=sol.optimality["value"],
+        stationary=sol.optimality["passed"],
     )
 
 
@@ -328,6 +348,7 @@ def table(rows) -> str:
         "cost",
         "gap to joint",
         "flyable",
+        "stationarity",
     ]
     cells = [
         [
@@ -341,6 +362,7 @@ def table(rows) -> str:
             f"{r['cost']:.6f}",
             f"{100 * r['gap']:+.3f} %",
             "yes" if r["flyable"] else "no",
+            f"{r['stationarity']:.1e} ({'yes' if r['stationary'] else 'no'})",
         ]
         for r in rows
     ]
@@ -367,7 +389,9 @@ def joint_table(joints) -> str:
 
 def report(rows, joints) -> str:
     return (
-        f"{title()}\n\n{table(rows)}\n\nJoint optimum (the lower converged cost; "
+        f"{title()}\n\n{table(rows)}\n\nStationarity: the plan's relative stationarity with "
+        f"least-squares multipliers (jaxadmm.team.optimality) and whether it meets the "
+        f"tolerance.\n\nJoint optimum (the lower converged cost; "
         f"gap = (cost - best) / best):\n\n{joint_table(joints)}\n"
     )
 

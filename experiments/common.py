@@ -38,6 +38,8 @@ if str(EXPERIMENTS) not in sys.path:
 R19_BUDGET = OVERLAYS / "r19_budget.toml"  # 300 outer iterations, max|c| <= 1e-4
 R19_TUNED = OVERLAYS / "r19_tuned.toml"  # the tuned schedule with the team presolve
 BATCH_TUNED = OVERLAYS / "batch_tuned.toml"  # the batch experiments' schedule
+# the RAL20 paper's ADMM stop (max violation alone, the dual test off); the configs ship joint
+RAL20_PAPER_STOP = OVERLAYS / "ral20_paper_stop.toml"
 BATCH_CAPS = OVERLAYS / "batch_caps.toml"  # small inner caps for batched solves
 BENCH_FORMATIONS = OVERLAYS / "bench_formations.toml"  # experiments/bench.py's formations
 BATCH_PERTURBED = OVERLAYS / "batch_perturbed.toml"  # formations around the R19 ones

@@ -5,9 +5,10 @@ success and cost per L, a log-scale plot of time against L like the paper's, a t
     python experiments/ral20_scaling.py [--teams 3 6 9 12 15] [--repeats 3] [--out DIR]
     python experiments/ral20_scaling.py --quick     # L = 3, N = 26 (used by the tests)
 
-Success means status "converged" (max violation ≤ constraint_tolerance; the RAL20 configs stop
-on the violation alone, as the paper does) and every local constraint of the exported result
-within 1e-3. Compile time is reported apart; the paper's times are from a 16-core desktop.
+Success means status "converged" (max violation ≤ constraint_tolerance; ADMM stops on the
+violation alone, as the paper does: configs/overlays/ral20_paper_stop.toml, whose plans the
+optimality certificate does not call stationary) and every local constraint of the exported
+result within 1e-3. Compile time is reported apart; the paper's times are from a 16-core desktop.
 """
 
 from __future__ import annotations
@@ -35,7 +36,12 @@ def run(teams, methods, repeats, quick=None):
     """quick: quick-mode settings (a partial config) or None."""
     rows = []
     for L in teams:
-        config = common.load(CONFIG, overrides={("problem", "num_agents"): L}, quick=quick)
+        config = common.load(
+            CONFIG,
+            overlays=[common.RAL20_PAPER_STOP],
+            overrides={("problem", "num_agents"): L},
+            quick=quick,
+        )
         for method in methods:
             sol = jaxadmm.solve(config, method)
             # each solve times its own run after compilation (block_until_ready)

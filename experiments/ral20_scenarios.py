@@ -1,6 +1,8 @@
 """RAL20 doorway and slot: ADMM (sequential and parallel) and the joint solve; status, outer
 iterations, cost, max violation, the worst local constraint on the exported result, solve time
-(after compilation) beside the paper's, and each run's files.
+(after compilation) beside the paper's, and each run's files. ADMM stops as the paper's does,
+on the violation alone (configs/overlays/ral20_paper_stop.toml; the shipped configs use the
+joint solve).
 
     python experiments/ral20_scenarios.py [--out runs/ral20] [--repeats 3]
     python experiments/ral20_scenarios.py --quick     # doorway with N = 26, ADMM only (tests)
@@ -33,7 +35,7 @@ def run(scenarios, methods, repeats, out: pathlib.Path, quick=None):
     rows = []
     for key in scenarios:
         name, paper = SCENARIOS[key]
-        config = common.load(name, quick=quick)
+        config = common.load(name, overlays=[common.RAL20_PAPER_STOP], quick=quick)
         sols = []
         for method in methods:
             sol = jaxadmm.solve(config, method)

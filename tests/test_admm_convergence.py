@@ -23,6 +23,8 @@ COLUMNS = (
     "cost",
     "gap",
     "flyable",
+    "stationarity",
+    "stationary",
 )
 
 
@@ -93,7 +95,7 @@ def test_quick_rows(quick):
         assert r["solve_ms"] > 0 and math.isfinite(r["cost"]) and r["cost"] > 0
         assert r["joint_best"] == best
         assert r["gap"] == pytest.approx((r["cost"] - best) / best, rel=1e-12, abs=1e-15)
-        assert isinstance(r["flyable"], bool)
+        assert isinstance(r["flyable"], bool) and isinstance(r["stationary"], bool)
     base = rows[0]
     # the shipped R19 B: converged and flyable, near the joint optimum (ADMM reaches a local
     # optimum of its own: within a few per cent)

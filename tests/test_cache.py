@@ -110,12 +110,13 @@ def test_cli_second_run_uses_the_cache_and_writes_the_same_result(tmp_path):
         )
         assert proc.returncode in (0, 1), proc.stderr[-3000:]
         outs.append(tmp_path / run)
-        if run == "a":
-            assert len(entries(tmp_path / "cache")) == 1
+        if run == "a":  # the solver's program and the certificate's (`solve.certificate`)
+            assert len(entries(tmp_path / "cache")) == 2
     with np.load(outs[0] / "result.npz") as a, np.load(outs[1] / "result.npz") as b:
         assert set(a.files) == set(b.files)
         for k in a.files:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     sa, sb = (json.loads((o / "summary.json").read_text()) for o in outs)
     assert sa["cost"] == sb["cost"] and sa["status"] == sb["status"]
-    assert len(entries(tmp_path / "cache")) == 1  # found, not stored again
+    assert sa["optimality"] == {**sb["optimality"], "compile_s": sa["optimality"]["compile_s"]}
+    assert len(entries(tmp_path / "cache")) == 2  # found, not stored again

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 import reference_sim
-from conftest import CONFIGS
+from conftest import CONFIGS, OVERLAYS
 
 import jaxadmm
 from jaxadmm.app import results as io
@@ -18,7 +18,10 @@ SMALL_DOORWAY = ["problem.knots=26", "waypoint.knot=13"]
 
 @pytest.fixture(scope="module")
 def doorway(tmp_path_factory):
-    config = jaxadmm.load_config(CONFIGS / "ral20_doorway.toml", SMALL_DOORWAY)
+    # ADMM with the paper's stop (the violation alone); the config ships the joint solve
+    config = jaxadmm.load_config(
+        CONFIGS / "ral20_doorway.toml", SMALL_DOORWAY, [OVERLAYS / "ral20_paper_stop.toml"]
+    )
     sol = jaxadmm.solve(config, "admm")
     out = jaxadmm.save(sol, tmp_path_factory.mktemp("door") / "run")
     return config, sol, out

@@ -65,6 +65,15 @@ def test_every_shipped_config_asks_for_cables_that_pull_along_themselves(path):
         assert (team.align_dim, team.pull_dim) == (3 if team.dim == 3 else 1, 1)
 
 
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_no_shipped_config_turns_the_dual_test_off(path):
+    """ "converged" keeps its meaning in every shipped config: the dual test at the default
+    tolerance (the RAL20 paper's stop without it is an overlay, `ral20_paper_stop.toml`)."""
+    config = jaxadmm.load_config(path)
+    default = jaxadmm.load_config().solver["dual_tolerance"]
+    assert config.solver["dual_tolerance"] <= default
+
+
 def test_the_builtin_default_solve_is_converged_and_flyable():
     """What `jaxadmm solve` does with no arguments: ADMM converges with both stop tests, every
     cable pulls along itself, and the plan re-simulates with its forces rebuilt from tensions."""
@@ -74,6 +83,7 @@ def test_the_builtin_default_solve_is_converged_and_flyable():
     assert sol.method == "admm" and sol.converged, sol.status
     assert set(sol.stop_tests) == {"primal", "dual"}
     assert all(t["passed"] for t in sol.stop_tests.values())
+    assert sol.optimality["passed"], sol.optimality  # and the plan is stationary
     cables = sol.summary()["cables"]
     assert cables["realizable"] and not cables["relaxed"], cables
     assert resimulated_error(sol) <= STATE_TOLERANCE

@@ -119,6 +119,18 @@ def stop_line(tests: dict) -> str:
     return "stop tests: " + "; ".join(items)
 
 
+def optimality_line(test: dict | None) -> str:
+    """One line with the plan's first-order certificate (summary.json's "optimality")."""
+    if test is None:
+        return "first-order optimality: not computed"
+    verdict = "stationary" if test["passed"] else "NOT stationary"
+    return (
+        f"first-order optimality: relative stationarity {test['value']:.2e}"
+        f" {'<=' if test['passed'] else '>'} {test['tolerance']:.2e} ({verdict}; "
+        f"{test['active_rows']} active rows, least-squares multipliers)"
+    )
+
+
 def cable_line(cables: dict) -> str:
     """One line on whether the plan's cables can be flown (summary.json's "cables")."""
     pull, ratio = cables["min_tension_n"], cables["max_off_axis_ratio"]
@@ -179,6 +191,7 @@ def cmd_solve(args) -> int:
         f" max|c| {sol.max_violation:.2e}; cable length error {sol.max_cable_length_error_m:.2e}"
         f" m\n  compile {sol.compile_time_s:.2f} s, solve {sol.solve_time_s * 1e3:.1f} ms"
         f"\n  {stop_line(sol.stop_tests)}"
+        f"\n  {optimality_line(sol.optimality)}"
         f"\n  {cable_line(sol.summary()['cables'])}"
         f"\n  wrote {out}/ (result.npz, summary.json, trajectories.png, violation.png)",
         flush=True,

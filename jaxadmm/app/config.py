@@ -159,6 +159,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "max_outer_iterations": F("int", 30, low=1, high=100000),
         "constraint_tolerance": F("float", 1e-4, **POS, doc="max |c| to stop"),
         "dual_tolerance": F("float", 1e-3, **POS, doc="ADMM dual residual to stop (relative)"),
+        "optimality_tolerance": F(
+            "float",
+            1e-4,
+            **POS,
+            doc="the plan's certificate: relative stationarity with least-squares multipliers "
+            "(reported, not a stop test)",
+        ),
         "penalty_initial": F("float", 1.0, **POS),
         "penalty_scaling": F("float", 10.0, low=1.0),
         "penalty_max": F("float", 1e8, **POS),

@@ -217,6 +217,7 @@ def summary(solution) -> dict:
         "converged": solution.converged,
         "stop_tests": solution.stop_tests,
         "presolve": solution.presolve,
+        "optimality": getattr(solution, "optimality", None),
         "method": solution.method,
         "outer_iterations": solution.outer_iterations,
         "solve_time_s": solution.solve_time_s,

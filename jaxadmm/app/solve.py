@@ -21,7 +21,7 @@ from jaxadmm.app import build, cache
 from jaxadmm.app.config import METHODS, Config, ConfigError, from_dict
 from jaxadmm.core import auglag, ilqr
 from jaxadmm.core.status import Status
-from jaxadmm.team import admm, joint, rounds
+from jaxadmm.team import admm, joint, optimality, rounds
 from jaxadmm.team import model as tm
 
 
@@ -37,7 +37,9 @@ class Solution:
     iterates: optional (iterate_load_states (K, N, 2d), iterate_agent_states (K, b, N, nx));
     stop_tests: the tests that define "converged" for the method, each {"value",
     "tolerance", "passed"} at the returned iterate (`stop_tests`); presolve: the status label
-    of the presolve ADMM or the rounds started from (None without one).
+    of the presolve ADMM or the rounds started from (None without one); optimality: the
+    first-order certificate of the returned plan (`certificate`; not a stop test), None where
+    it was not computed (batch lanes).
     """
 
     method: str
@@ -60,6 +62,7 @@ class Solution:
     iterates: Any = None
     stop_tests: dict = dataclasses.field(default_factory=dict)
     presolve: str | None = None
+    optimality: dict | None = None
 
     def summary(self) -> dict:
         """The summary.json fields (`results.summary`)."""
@@ -154,11 +157,46 @@ def solve(config: Config, method: str | None = None, progress: Callable | None =
             f"{config.source}: solver.method: must be one of {', '.join(METHODS)}; got {method!r}"
         )
     with build.precision(config):
-        return _solve(config, method, progress)
+        team, data, guess = build.from_config(config)
+        out = _solve(config, method, progress, team, data, guess)
+        out.optimality = certificate(config, team, data, out.load_controls, out.agent_controls)
+        return out
 
 
-def _solve(config: Config, method: str, progress: Callable | None) -> Solution:
-    team, data, guess = build.from_config(config)
+def certificate(config: Config, team: tm.Team, data: tm.TeamData, UL, UA) -> dict:
+    """The first-order certificate of a plan (`optimality.certify`; rows active within
+    solver.constraint_tolerance) against solver.optimality_tolerance, with its compile time.
+    Not a stop test: it reports whether the plan returned is stationary, whatever stopped the
+    solver."""
+    s = config.solver
+    dtype = data.x0_load.dtype
+    args = (
+        data,
+        np.asarray(UL, dtype),
+        np.asarray(UA, dtype),
+        np.asarray(s["constraint_tolerance"], dtype),
+    )
+    compiled, t_compile = _timed_compile(
+        "optimality.certify", optimality.certify, (team,), args, {}
+    )
+    c = jax.tree.map(np.asarray, compiled(*args))
+    return {**optimality_test(c, s["optimality_tolerance"]), "compile_s": t_compile}
+
+
+def optimality_test(c: optimality.Certificate, tolerance) -> dict:
+    """summary.json's "optimality" from one `Certificate` (NumPy scalars): the relative
+    stationarity against tolerance, with its parts."""
+    test = _test(c.relative, tolerance)
+    test.update(
+        stationarity=float(c.stationarity),
+        gradient=float(c.gradient),
+        active_rows=int(c.rows),
+        variables=int(c.variables),
+    )
+    return test
+
+
+def _solve(config: Config, method: str, progress: Callable | None, team, data, guess) -> Solution:
     if method == "rounds":
         s = config.solver
         settings = joint_settings(config)

@@ -17,6 +17,7 @@ from jaxadmm.app.batch.results import BatchResult
 from jaxadmm.app.batch.sampling import problem_configs, sample_formations
 from jaxadmm.app.batch.schedulers import SCHEDULERS, Lanes
 from jaxadmm.app.config import BATCH_SCHEDULERS, Config, ConfigError, from_dict
+from jaxadmm.team import optimality
 
 
 def solve_batch(
@@ -156,6 +157,10 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
         solver.admm_solution(configs[i], method, lanes.out[i], share, clock["compile"])
         for i in range(num)
     ]
+    t0 = time.perf_counter()
+    with lanes.precision():
+        certify_all(configs, team, results, problem, C)
+    clock["certify"] = time.perf_counter() - t0
     return BatchResult(
         config=config,
         method=method,
@@ -169,4 +174,25 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
         devices=len(devs),
         scheduler=scheduler,
         lane_iterations=lane_iterations,
+        certify_time_s=clock["certify"],
     )
+
+
+def certify_all(configs, team, results, problem, width: int) -> None:
+    """Every problem's first-order certificate (`optimality.certify`, vmapped over groups of
+    `width` problems, compiled once), stored as each Solution's optimality test."""
+    certify = jax.jit(jax.vmap(optimality.certify, in_axes=(None, 0, 0, 0, None)), static_argnums=0)
+    tol = configs[0].solver["constraint_tolerance"]
+    for start in range(0, len(results), width):
+        idx = list(range(start, min(start + width, len(results))))
+        idx += [idx[-1]] * (width - len(idx))
+        data = stack([problem(i)[0] for i in idx])
+        dtype = data.x0_load.dtype
+        UL = np.stack([results[i].load_controls for i in idx]).astype(dtype)
+        UA = np.stack([results[i].agent_controls for i in idx]).astype(dtype)
+        c = jax.tree.map(np.asarray, certify(team, data, UL, UA, np.asarray(tol, dtype)))
+        for j, i in enumerate(idx[: min(width, len(results) - start)]):
+            lane = jax.tree.map(lambda a, j=j: a[j], c)
+            results[i].optimality = solver.optimality_test(
+                lane, configs[i].solver["optimality_tolerance"]
+            )

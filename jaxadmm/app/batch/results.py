@@ -24,8 +24,10 @@ class BatchResult:
 
     compile_time_s: the one compilation (lower + compile, first chunk's shape);
     solve_time_s: the compiled calls of all chunks, transfers included (the pads too);
-    build_time_s: sampling, configs and problem arrays on the host. Each solution's own
-    solve_time_s is its share of its chunk's time, its compile_time_s the batch's.
+    build_time_s: sampling, configs and problem arrays on the host; certify_time_s: every
+    problem's first-order certificate (each solution's optimality), compilation included.
+    Each solution's own solve_time_s is its share of its chunk's time, its compile_time_s
+    the batch's.
     """
 
     config: Config
@@ -40,6 +42,7 @@ class BatchResult:
     devices: int
     scheduler: str = "chunks"
     lane_iterations: int = 0
+    certify_time_s: float = 0.0
 
     @property
     def lane_utilisation(self) -> float:
@@ -77,11 +80,13 @@ class BatchResult:
             "num_problems": self.num_problems,
             "num_converged": self.num_converged,
             "num_realizable": sum(bool(e["cables"]["realizable"]) for e in problems),
+            "num_stationary": sum(bool((e["optimality"] or {}).get("passed")) for e in problems),
             "success_rate": self.success_rate,
             "solve_time_s": self.solve_time_s,
             "problems_per_second": self.problems_per_second,
             "compile_time_s": self.compile_time_s,
             "build_time_s": self.build_time_s,
+            "certify_time_s": self.certify_time_s,
             "chunk_size": self.chunk_size,
             "scheduler": self.scheduler,
             "lane_iterations": self.lane_iterations,
