@@ -38,8 +38,8 @@ class Solution:
     stop_tests: the tests that define "converged" for the method, each {"value",
     "tolerance", "passed"} at the returned iterate (`stop_tests`); presolve: the status label
     of the presolve ADMM or the rounds started from (None without one); optimality: the
-    first-order certificate of the returned plan (`certificate`; not a stop test), None where
-    it was not computed (batch lanes).
+    first-order certificate of the returned plan (`certificate`; not a stop test), None until
+    `solve` or a batch computes it.
     """
 
     method: str

@@ -8,13 +8,13 @@ joint rollout (`model.simulate`), so the team problem reads, in single-shooting 
 
 At a KKT point there are multipliers y with ∇J + Gᵀy = 0, G the Jacobian of the equality
 rows and of the active inequality rows (h ≥ −active_tolerance). The certificate takes the
-least-squares multipliers y = argmin ‖∇J + Gᵀy‖₂ (singular values below `RCOND` relative dropped), which
-exist for any plan, and reports the
-stationarity residual r = ∇J + Gᵀy relative to the cost gradient: ‖r‖∞ / max(‖∇J‖∞, ε).
-It needs neither the solver's multipliers (ADMM's converge more slowly than its plan) nor a
-reference optimum. The signs of the inequality multipliers are not checked: it certifies
-stationarity, not complementarity, and a plan with max violation above the constraint
-tolerance is judged by the primal test, not here.
+least-squares multipliers y = argmin ‖∇J + Gᵀy‖₂ (singular values below `RCOND` relative
+dropped), which exist for any plan, and reports the stationarity residual r = ∇J + Gᵀy
+relative to the cost gradient: ‖r‖∞ / max(‖∇J‖∞, ε). It needs neither the solver's
+multipliers (ADMM's converge more slowly than its plan) nor a reference optimum. The signs of
+the inequality multipliers are not checked: it certifies stationarity, not complementarity,
+and a plan with max violation above the constraint tolerance is judged by the primal test,
+not here.
 """
 
 from __future__ import annotations
