@@ -213,6 +213,8 @@ def certificate(config, team, data, UL, UA, programs: Compiler) -> dict:
         lambda c: None,
     )
     relative = float(compiled(data, UL, UA, tol).relative)
+    if not np.isfinite(relative):  # LAPACK's SVD failed: the NumPy fallback
+        relative = float(solver.host_certificate(team, data, UL, UA, tol).relative)
     tolerance = config.solver["optimality_tolerance"]
     return {"value": relative, "tolerance": tolerance, "passed": relative <= tolerance}
 

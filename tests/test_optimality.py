@@ -139,3 +139,26 @@ def test_batch_certifies_every_problem_as_a_single_solve_would():
     summary = result.summary()
     assert summary["num_stationary"] == sum(s.optimality["passed"] for s in result.solutions)
     assert summary["certify_time_s"] > 0
+
+
+@pytest.mark.parametrize("which", ["joint", "admm"])
+def test_host_fallback_agrees_with_the_compiled_certificate(small, which):
+    """`solve.host_certificate` (NumPy's lstsq, used where LAPACK's SVD fails inside the
+    compiled certificate) gives the compiled certificate's numbers."""
+    from jaxadmm.app import solve as solver
+
+    config, joint, admm = small
+    sol = {"joint": joint, "admm": admm}[which]
+    tol = np.asarray(config.solver["constraint_tolerance"])
+    with build.precision(config):
+        team, data, _ = build.from_config(config)
+        a = optimality.certify(team, data, sol.load_controls, sol.agent_controls, tol)
+        b = solver.host_certificate(team, data, sol.load_controls, sol.agent_controls, tol)
+    assert int(a.rows) == int(b.rows) and int(a.variables) == int(b.variables)
+    np.testing.assert_allclose(float(b.gradient), float(a.gradient), rtol=1e-12)
+    np.testing.assert_allclose(
+        float(b.stationarity),
+        float(a.stationarity),
+        rtol=1e-6,
+        atol=RESIDUAL_FLOOR * float(a.gradient),
+    )

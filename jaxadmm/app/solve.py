@@ -180,7 +180,22 @@ def certificate(config: Config, team: tm.Team, data: tm.TeamData, UL, UA) -> dic
         "optimality.certify", optimality.certify, (team,), args, {}
     )
     c = jax.tree.map(np.asarray, compiled(*args))
+    if not np.isfinite(c.relative):
+        c = host_certificate(team, *args)
     return {**optimality_test(c, s["optimality_tolerance"]), "compile_s": t_compile}
+
+
+def host_certificate(team: tm.Team, data, UL, UA, active_tolerance) -> optimality.Certificate:
+    """`optimality.certify` with the least squares on the host (NumPy's lstsq): the fallback
+    where LAPACK's SVD inside the compiled certificate failed (NaN)."""
+    g, G, rows = jax.tree.map(
+        np.asarray,
+        jax.jit(optimality.stationarity_rows, static_argnums=0)(
+            team, data, UL, UA, active_tolerance
+        ),
+    )
+    y = np.linalg.lstsq(G.T, -g, rcond=optimality.RCOND)[0]
+    return jax.tree.map(np.asarray, optimality.from_residual(g, g + G.T @ y, rows))
 
 
 def optimality_test(c: optimality.Certificate, tolerance) -> dict:

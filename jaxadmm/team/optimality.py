@@ -56,31 +56,38 @@ def _values(team: tm.Team, data: tm.TeamData, UL, UA):
     return jnp.concatenate([J[None], eq, ineq]), eq.size
 
 
-def certify(team: tm.Team, data: tm.TeamData, UL, UA, active_tolerance=1e-4) -> Certificate:
-    """The stationarity certificate of the plan UL: (N-1, nuL), UA: (b, N-1, nu) (model
-    controls, copies dropped). -> `Certificate`."""
+def stationarity_rows(team: tm.Team, data: tm.TeamData, UL, UA, active_tolerance=1e-4):
+    """∇J: (n,), and G: (m + p, n) the Jacobian of the rows, inactive inequality rows zeroed
+    and every row scaled to unit length (the stationarity residual does not change), at the
+    plan UL: (N-1, nuL), UA: (b, N-1, nu). -> (∇J, G, rows in G: () int32)."""
     v, unravel = ravel_pytree((jnp.asarray(UL), jnp.asarray(UA)))
     values = lambda v: _values(team, data, *unravel(v))[0]
     f, m = _values(team, data, UL, UA)
     D = jax.jacfwd(values)(v)  # (1 + m + p, n): ∇J and G, one forward pass per entry of U
-    g = D[0]
     active = jnp.concatenate([jnp.ones((m,), bool), f[1 + m :] >= -active_tolerance])
     G = D[1:] * active[:, None]  # inactive rows zeroed: no multiplier
-    # rows to unit length (the residual is the same); Gᵀ = QR, R = U S Vᵀ: the columns of QU
-    # with s_i ≥ RCOND·s_0 span the rows' range, and r = g − B Bᵀ g with B those columns
-    # (LAPACK's SVD of the tall Gᵀ itself can fail on these matrices; that of R does not)
     norms = jnp.linalg.norm(G, axis=1, keepdims=True)
-    G = G / jnp.where(norms > 0, norms, 1.0)
+    return D[0], G / jnp.where(norms > 0, norms, 1.0), jnp.sum(active, dtype=jnp.int32)
+
+
+def from_residual(g, r, rows) -> Certificate:
+    """The certificate from ∇J: (n,), the residual r: (n,) and the row count (JAX or NumPy)."""
+    stat, grad = jnp.max(jnp.abs(r), initial=0.0), jnp.max(jnp.abs(g), initial=0.0)
+    tiny = jnp.finfo(jnp.result_type(g)).tiny
+    return Certificate(stat, grad, stat / jnp.maximum(grad, tiny), rows, jnp.int32(g.size))
+
+
+def certify(team: tm.Team, data: tm.TeamData, UL, UA, active_tolerance=1e-4) -> Certificate:
+    """The stationarity certificate of the plan UL: (N-1, nuL), UA: (b, N-1, nu) (model
+    controls, copies dropped). -> `Certificate`, NaN where the least-squares solve failed.
+
+    Gᵀ = QR, R = U S Vᵀ: the columns of QU with s_i ≥ RCOND·s_0 span the rows' range, and
+    r = g − B Bᵀ g with B those columns. LAPACK's SVD of the tall Gᵀ itself fails on some of
+    these matrices and that of R rarely does (then NaN; `jaxadmm.app.solve.certificate` then
+    redoes the least squares with NumPy)."""
+    g, G, rows = stationarity_rows(team, data, UL, UA, active_tolerance)
     Q, R = jnp.linalg.qr(G.T)
     U, S, _ = jnp.linalg.svd(R)
     B = Q @ U
     r = g - B @ jnp.where(S > RCOND * S[0], B.T @ g, 0.0)
-    stat, grad = jnp.max(jnp.abs(r), initial=0.0), jnp.max(jnp.abs(g), initial=0.0)
-    tiny = jnp.finfo(v.dtype).tiny
-    return Certificate(
-        stat,
-        grad,
-        stat / jnp.maximum(grad, tiny),
-        jnp.sum(active, dtype=jnp.int32),
-        jnp.int32(v.size),
-    )
+    return from_residual(g, r, rows)

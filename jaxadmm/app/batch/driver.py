@@ -193,6 +193,14 @@ def certify_all(configs, team, results, problem, width: int) -> None:
         c = jax.tree.map(np.asarray, certify(team, data, UL, UA, np.asarray(tol, dtype)))
         for j, i in enumerate(idx[: min(width, len(results) - start)]):
             lane = jax.tree.map(lambda a, j=j: a[j], c)
+            if not np.isfinite(lane.relative):  # LAPACK's SVD failed: NumPy's lstsq
+                lane = solver.host_certificate(
+                    team,
+                    jax.tree.map(lambda a, j=j: a[j], data),
+                    UL[j],
+                    UA[j],
+                    np.asarray(tol, dtype),
+                )
             results[i].optimality = solver.optimality_test(
                 lane, configs[i].solver["optimality_tolerance"]
             )
