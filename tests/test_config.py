@@ -975,6 +975,10 @@ SHIPPED_OVERLAYS = {
             "solver.max_outer_iterations=100",
         ],
     ),
+    "ral20_paper_stop.toml": (
+        tuple(ROOT / "configs" / f"ral20_{n}.toml" for n in ("doorway", "slot", "p2p")),
+        ["solver.method=admm", "solver.dual_tolerance=1e6"],
+    ),
     "batch_caps.toml": (
         (None,) + R19_CONFIGS,
         ["solver.inner_max_iterations=20", "solver.inner_first_max_iterations=50"],

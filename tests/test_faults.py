@@ -62,6 +62,7 @@ def test_nan_initial_guess_is_non_finite(base, monkeypatch, tmp_path):
     sol = jaxadmm.solve(base.replace(solver={"constraint_tolerance": 1e6, "dual_tolerance": 1e6}))
     assert_honest(sol)
     assert sol.status == "non-finite" and not sol.converged
+    assert sol.optimality["passed"] is False  # the certificate of a non-finite plan: NaN
     jaxadmm.save(sol, tmp_path / "run", figures=False)
     arrays, summary = io.load_result(tmp_path / "run")
     assert summary["status"] == "non-finite" and summary["converged"] is False

@@ -123,6 +123,8 @@ def optimality_line(test: dict | None) -> str:
     """One line with the plan's first-order certificate (summary.json's "optimality")."""
     if test is None:
         return "first-order optimality: not computed"
+    if test["value"] != test["value"]:  # NaN: a non-finite plan
+        return "first-order optimality: not computed (the plan is not finite)"
     verdict = "stationary" if test["passed"] else "NOT stationary"
     return (
         f"first-order optimality: relative stationarity {test['value']:.2e}"

@@ -194,6 +194,8 @@ def host_certificate(team: tm.Team, data, UL, UA, active_tolerance) -> optimalit
             team, data, UL, UA, active_tolerance
         ),
     )
+    if not (np.all(np.isfinite(g)) and np.all(np.isfinite(G))):  # a non-finite plan
+        return jax.tree.map(np.asarray, optimality.from_residual(g, np.full_like(g, np.nan), rows))
     y = np.linalg.lstsq(G.T, -g, rcond=optimality.RCOND)[0]
     return jax.tree.map(np.asarray, optimality.from_residual(g, g + G.T @ y, rows))
 
