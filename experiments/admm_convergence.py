@@ -205,18 +205,15 @@ def admm_solve(config, method, programs: Compiler):
 
 def certificate(config, team, data, UL, UA, programs: Compiler) -> dict:
     """The plan's first-order certificate (`jaxadmm.app.solve.certificate`'s test), its
-    executable from `programs`. -> {"value", "tolerance", "passed"}."""
+    executable from `programs`. -> {"value", "tolerance", "passed", ...}."""
     tol = jnp.asarray(config.solver["constraint_tolerance"], UL.dtype)
     compiled, _ = programs.get(
         ("certificate", team),
         lambda: jax.jit(optimality.certify, static_argnums=0).lower(team, data, UL, UA, tol),
         lambda c: None,
     )
-    relative = float(compiled(data, UL, UA, tol).relative)
-    if not np.isfinite(relative):  # LAPACK's SVD failed: the NumPy fallback
-        relative = float(solver.host_certificate(team, data, UL, UA, tol).relative)
-    tolerance = config.solver["optimality_tolerance"]
-    return {"value": relative, "tolerance": tolerance, "passed": relative <= tolerance}
+    c = solver.finite_certificate(compiled(data, UL, UA, tol), team, data, UL, UA, tol)
+    return solver.optimality_test(c, config.solver["optimality_tolerance"])
 
 
 def joint_solve(config, programs: Compiler, UL0=None, UA0=None):

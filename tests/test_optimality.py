@@ -11,7 +11,6 @@ import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.team import optimality
 
-SMALL = []  # R19 B as shipped: three double integrators, 270 control entries
 FD_STEP = 1e-6
 FD_TOLERANCE = 1e-6  # relative agreement of the gradient with the finite-difference one
 # the residual: relative, or absolute against the gradient (the differences' noise floor
@@ -21,7 +20,7 @@ RESIDUAL_RTOL, RESIDUAL_FLOOR = 1e-3, 1e-7
 
 @pytest.fixture(scope="module")
 def small():
-    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml", SMALL)
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")  # R19 B: 270 control entries
     joint = jaxadmm.solve(config, "joint")
     # the config's ADMM stops "converged" by its own tests at +0.95 % of the joint cost
     admm = jaxadmm.solve(config, "admm")
@@ -86,7 +85,6 @@ def test_certificate_is_reported_in_summary_and_by_the_cli(tmp_path, capsys):
     out = tmp_path / "run"
     path = str(CONFIGS / "r19_3di_3d.toml")
     args = ["solve", path, "--method", "joint", "--out", str(out)]
-    args += [f"--set={s}" for s in SMALL]
     assert cli.main(args) == 0
     text = capsys.readouterr().out
     assert "first-order optimality: relative stationarity" in text and "(stationary;" in text

@@ -10,6 +10,7 @@ compiled) or results that could not be written.
 from __future__ import annotations
 
 import argparse
+import math
 import pathlib
 import sys
 
@@ -123,7 +124,7 @@ def optimality_line(test: dict | None) -> str:
     """One line with the plan's first-order certificate (summary.json's "optimality")."""
     if test is None:
         return "first-order optimality: not computed"
-    if test["value"] != test["value"]:  # NaN: a non-finite plan
+    if math.isnan(test["value"]):  # a non-finite plan
         return "first-order optimality: not computed (the plan is not finite)"
     verdict = "stationary" if test["passed"] else "NOT stationary"
     return (

@@ -179,21 +179,24 @@ def certificate(config: Config, team: tm.Team, data: tm.TeamData, UL, UA) -> dic
     compiled, t_compile = _timed_compile(
         "optimality.certify", optimality.certify, (team,), args, {}
     )
-    c = jax.tree.map(np.asarray, compiled(*args))
-    if not np.isfinite(c.relative):
-        c = host_certificate(team, *args)
+    c = finite_certificate(compiled(*args), team, *args)
     return {**optimality_test(c, s["optimality_tolerance"]), "compile_s": t_compile}
+
+
+def finite_certificate(c, team: tm.Team, data, UL, UA, active_tolerance):
+    """The compiled certificate c of the plan (UL, UA) as NumPy, or `host_certificate` where
+    its least squares failed (NaN). -> `optimality.Certificate`."""
+    c = jax.tree.map(np.asarray, c)
+    return c if np.isfinite(c.relative) else host_certificate(team, data, UL, UA, active_tolerance)
+
+
+_stationarity_rows = jax.jit(optimality.stationarity_rows, static_argnums=0)
 
 
 def host_certificate(team: tm.Team, data, UL, UA, active_tolerance) -> optimality.Certificate:
     """`optimality.certify` with the least squares on the host (NumPy's lstsq): the fallback
     where LAPACK's SVD inside the compiled certificate failed (NaN)."""
-    g, G, rows = jax.tree.map(
-        np.asarray,
-        jax.jit(optimality.stationarity_rows, static_argnums=0)(
-            team, data, UL, UA, active_tolerance
-        ),
-    )
+    g, G, rows = jax.tree.map(np.asarray, _stationarity_rows(team, data, UL, UA, active_tolerance))
     if not (np.all(np.isfinite(g)) and np.all(np.isfinite(G))):  # a non-finite plan
         return jax.tree.map(np.asarray, optimality.from_residual(g, np.full_like(g, np.nan), rows))
     y = np.linalg.lstsq(G.T, -g, rcond=optimality.RCOND)[0]

@@ -12,7 +12,7 @@ import numpy as np
 
 from jaxadmm.app import build
 from jaxadmm.app import solve as solver
-from jaxadmm.app.batch.devices import chunk_shape, placer, resolve_devices, stack
+from jaxadmm.app.batch.devices import chunk_shape, lane, placer, resolve_devices, stack
 from jaxadmm.app.batch.results import BatchResult
 from jaxadmm.app.batch.sampling import problem_configs, sample_formations
 from jaxadmm.app.batch.schedulers import SCHEDULERS, Lanes
@@ -190,17 +190,11 @@ def certify_all(configs, team, results, problem, width: int) -> None:
         dtype = data.x0_load.dtype
         UL = np.stack([results[i].load_controls for i in idx]).astype(dtype)
         UA = np.stack([results[i].agent_controls for i in idx]).astype(dtype)
-        c = jax.tree.map(np.asarray, certify(team, data, UL, UA, np.asarray(tol, dtype)))
+        c = certify(team, data, UL, UA, np.asarray(tol, dtype))
         for j, i in enumerate(idx[: min(width, len(results) - start)]):
-            lane = jax.tree.map(lambda a, j=j: a[j], c)
-            if not np.isfinite(lane.relative):  # LAPACK's SVD failed: NumPy's lstsq
-                lane = solver.host_certificate(
-                    team,
-                    jax.tree.map(lambda a, j=j: a[j], data),
-                    UL[j],
-                    UA[j],
-                    np.asarray(tol, dtype),
-                )
+            one = solver.finite_certificate(
+                lane(c, j), team, lane(data, j), UL[j], UA[j], np.asarray(tol, dtype)
+            )
             results[i].optimality = solver.optimality_test(
-                lane, configs[i].solver["optimality_tolerance"]
+                one, configs[i].solver["optimality_tolerance"]
             )
