@@ -31,6 +31,7 @@ EXPERIMENTS = pathlib.Path(__file__).resolve().parent
 ROOT = EXPERIMENTS.parent
 CONFIGS = ROOT / "configs"
 OVERLAYS = CONFIGS / "overlays"
+TESTS = ROOT / "tests"
 if str(EXPERIMENTS) not in sys.path:
     sys.path.insert(0, str(EXPERIMENTS))
 
@@ -91,6 +92,17 @@ def load(name=None, overlays=(), overrides=None, quick=None):
 
     layers = list(overlays) + ([quick] if quick else [])
     return jaxadmm.load_config(config_path(name), overrides, layers)
+
+
+def generated_teams():
+    """tests/team_generator.py's TEAMS: the seeded teams that are in no config (a list of
+    `GeneratedTeam(name, base, overrides)`), loaded from its file."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("team_generator", TESTS / "team_generator.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.TEAMS
 
 
 def enable_x64():

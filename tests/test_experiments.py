@@ -146,6 +146,24 @@ def test_ral20_scenarios_quick(tmp_path):
     assert (tmp_path / "doorway" / "admm" / "summary.json").exists()
 
 
+def test_generated_teams_quick(tmp_path):
+    import generated_teams
+
+    out = tmp_path / "teams.md"
+    rows = generated_teams.main(["--quick", "--out", str(out)])
+    assert [r["method"] for r in rows] == ["admm", "joint, cold", "joint from ADMM"]
+    assert len({r["team"] for r in rows}) == 1
+    admm, cold, warm = rows
+    # the gap is to the best converged joint solve: one of them is at 0, neither is below
+    assert cold["converged"] and warm["converged"]
+    assert min(cold["gap"], warm["gap"]) == 0.0 and min(cold["gap"], warm["gap"], 0.0) == 0.0
+    assert cold["realizable"]
+    # "within 1 %" needs the solver's own convergence
+    assert admm["within_1pct"] == (admm["converged"] and admm["gap"] <= 0.01)
+    text = out.read_text()
+    assert "| g00-" in text and "of 1 converged" in text
+
+
 def test_bench_quick():
     import bench
 
