@@ -17,8 +17,8 @@ has it off; the setting column reads "config's -> row's"):
 5. order: method "admm-parallel" (agents first) instead of "admm";
 6. inner cost tolerance: <= 1e-5 (tight) -> 1e-3, otherwise -> 1e-6;
 7. inexact inner solves: solver.inner_max_iterations 5, inner_first_max_iterations 100;
-8. the R19 tuned schedule (configs/overlays/r19_tuned.toml) as a bundle, where the config is
-   not already that schedule (R19 B and C ship with it: no such row).
+8. the RAL20 paper's ADMM schedule (configs/overlays/ral20_paper_stop.toml, with the dual
+   test kept on) as a bundle against the default schedule, which every config runs.
 
 Joint optimum per problem: the lower cost of the converged ones among (a) the joint AL-iLQR
 (`jaxadmm.team.joint.solve`, the config's joint settings, 300 outer iterations) from the
@@ -91,7 +91,7 @@ LEVERS = (
     "order",
     "inner tolerance",
     "inexact inner",
-    "R19 tuned bundle",
+    "RAL20 paper schedule",
 )
 SCRIPT = pathlib.Path(__file__).resolve()
 QUICK = ("R19 B", ("penalty hold", "Newton-row penalty"))
@@ -140,8 +140,8 @@ def lever(name, s):
         old = f"{s['inner_max_iterations']}/{s['inner_first_max_iterations'] or 'same'}"
         overrides = {(S, "inner_max_iterations"): 5, (S, "inner_first_max_iterations"): 100}
         return f"{old} -> 5/100 (cap/first cap)", overrides, ()
-    if name == "R19 tuned bundle":
-        return "r19_tuned.toml", {}, (common.R19_TUNED,)
+    if name == "RAL20 paper schedule":  # its stop overlay's dual test is overridden back on
+        return "ral20_paper_stop.toml", {}, (common.RAL20_PAPER_STOP,)
     raise ValueError(f"unknown lever {name!r}")
 
 

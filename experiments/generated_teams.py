@@ -3,7 +3,7 @@
 For each generated team (its base config's settings, with the problem, formation, load and
 agent keys changed) this runs, through `jaxadmm.solve`:
 
-- ADMM with the base config's ADMM settings and both stop tests;
+- ADMM with the base config's settings (the defaults) and both stop tests;
 - the joint AL-iLQR from the config's initial guess ("joint, cold");
 - the joint AL-iLQR started from ADMM's plan ("joint from ADMM", `jaxadmm.team.joint.solve`
   with ADMM's controls as the initial controls).
@@ -149,7 +149,7 @@ def report(rows, quick: bool) -> str:
         "",
         common.markdown_table(HEADER, [_fmt(r) for r in rows]),
         "",
-        f"ADMM with its base config's settings: {sum(r['converged'] for r in admm)} of {teams} "
+        f"ADMM with the default settings: {sum(r['converged'] for r in admm)} of {teams} "
         f"converged, {sum(r['within_1pct'] for r in admm)} of {teams} within 1 % of the best "
         f"joint optimum; the cold joint solve: {sum(r['converged'] for r in cold)} of {teams} "
         f"converged, {sum(r['within_1pct'] for r in cold)} within 1 %.",

@@ -58,22 +58,25 @@ def test_every_lever_changes_one_thing_and_keeps_the_budget(label):
         else:
             assert method == "admm" and changed, (label, name)
             assert "->" in setting or setting.endswith(".toml")
-    # every lever applies except the tuned bundle on the configs that ship with it
-    expected = [
-        n for n in ac.LEVERS if not (n == "R19 tuned bundle" and label in ("R19 B", "R19 C"))
-    ]
-    assert names == expected
+    # every lever applies: no config carries a schedule of its own
+    assert names == list(ac.LEVERS)
 
 
 def test_levers_turn_the_config_s_setting_the_other_way():
     A, B, door = _base("R19 A"), _base("R19 B"), _base("doorway")
-    assert ac.lever("penalty hold", A.solver)[1] == {("solver", "penalty_hold_iterations"): 50}
-    assert ac.lever("penalty hold", B.solver)[1] == {("solver", "penalty_hold_iterations"): 0}
-    assert ac.lever("presolve", A.solver)[0] == "off -> team"
-    assert ac.lever("presolve", door.solver)[0] == "load -> off"
-    assert ac.lever("inner tolerance", A.solver)[0] == "1e-04 -> 1e-06"
-    assert ac.lever("inner tolerance", door.solver)[0] == "1e-05 -> 1e-03"
+    assert ac.lever("penalty hold", A.solver)[1] == {("solver", "penalty_hold_iterations"): 0}
+    unheld = {**B.solver, "penalty_hold_iterations": 0}
+    assert ac.lever("penalty hold", unheld)[1] == {("solver", "penalty_hold_iterations"): 50}
+    assert ac.lever("presolve", door.solver)[0] == "team -> off"
+    assert ac.lever("presolve", {**A.solver, "presolve": False})[0] == "off -> team"
+    assert ac.lever("inner tolerance", A.solver)[0] == "1e-06 -> 1e-03"
+    loose = {**door.solver, "inner_cost_tolerance": 1e-4}
+    assert ac.lever("inner tolerance", loose)[0] == "1e-04 -> 1e-06"
     assert ac.lever("penalty schedule", B.solver)[1] == {("solver", "penalty_schedule"): "adaptive"}
+    # the paper's schedule is a bundle; the baseline's dual test still holds after it
+    setting, config, _ = ac.variant("doorway", "RAL20 paper schedule", door)
+    assert setting == "ral20_paper_stop.toml" and config.solver["dual_tolerance"] == 1e-3
+    assert config.solver["penalty_scaling"] == 2.0 and config.solver["presolve_cost"] == "load"
 
 
 def test_quick_rows(quick):

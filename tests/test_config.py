@@ -977,7 +977,20 @@ SHIPPED_OVERLAYS = {
     ),
     "ral20_paper_stop.toml": (
         tuple(ROOT / "configs" / f"ral20_{n}.toml" for n in ("doorway", "slot", "p2p")),
-        ["solver.method=admm", "solver.dual_tolerance=1e6"],
+        [
+            "solver.method=admm",
+            "solver.dual_tolerance=1e6",
+            "solver.penalty_initial=1.0",
+            "solver.newton_penalty_ratio=1.0",
+            "solver.penalty_hold_iterations=0",
+            "solver.penalty_scaling=2.0",
+            "solver.penalty_max=100.0",
+            "solver.inner_max_iterations=20",
+            "solver.inner_first_max_iterations=50",
+            "solver.inner_cost_tolerance=1e-5",
+            "solver.presolve=true",
+            "solver.presolve_cost=load",
+        ],
     ),
     "batch_caps.toml": (
         (None,) + R19_CONFIGS,

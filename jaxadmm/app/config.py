@@ -156,7 +156,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "solver": {
         "method": F("str", "admm", choices=METHODS),
-        "max_outer_iterations": F("int", 30, low=1, high=100000),
+        "max_outer_iterations": F("int", 300, low=1, high=100000),
         "constraint_tolerance": F("float", 1e-4, **POS, doc="max |c| to stop"),
         "dual_tolerance": F("float", 1e-3, **POS, doc="ADMM dual residual to stop (relative)"),
         "optimality_tolerance": F(
@@ -166,20 +166,20 @@ SCHEMA: dict[str, dict[str, Field]] = {
             doc="the plan's certificate: relative stationarity with least-squares multipliers "
             "(reported, not a stop test)",
         ),
-        "penalty_initial": F("float", 1.0, **POS),
-        "penalty_scaling": F("float", 10.0, low=1.0),
-        "penalty_max": F("float", 1e8, **POS),
+        "penalty_initial": F("float", 1e-2, **POS),
+        "penalty_scaling": F("float", 1.3, low=1.0),
+        "penalty_max": F("float", 100.0, **POS),
         "penalty_schedule": F("str", "geometric", choices=PENALTY_SCHEDULES),
         "penalty_hold_iterations": F(
             "int",
-            0,
+            50,
             low=0,
             high=100000,
             doc="ADMM: outer iterations at the initial penalties before the schedule starts",
         ),
         "newton_penalty_ratio": F(
             "float",
-            1.0,
+            0.03,
             **POS,
             doc="ADMM: initial penalty of the force (or tension) "
             "equality rows relative to penalty_initial",
@@ -188,7 +188,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "inner_first_max_iterations": F(
             "int", 0, low=0, high=100000, doc="cap of the first outer iteration (0: the same)"
         ),
-        "inner_cost_tolerance": F("float", 1e-4, **POS),
+        "inner_cost_tolerance": F("float", 1e-6, **POS),
         "initial_guess": F("str", "static", choices=GUESSES),
         "initial_control": F("float", 0.0, doc="value of every control for 'constant'"),
         "seed": F("int", 0, low=0, doc="seed of the 'uniform' guess"),
@@ -208,13 +208,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
         "presolve": F(
             "bool",
-            False,
+            True,
             doc="ADMM starts from the load solved alone, the agents "
             "carried around it in formation (RAL20)",
         ),
         "presolve_cost": F(
             "str",
-            "load",
+            "team",
             choices=PRESOLVE_COSTS,
             doc="whose costs the presolve minimises: 'load' (the load's own) or "
             "'team' (the load's and the carried agents')",

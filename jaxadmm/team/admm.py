@@ -63,7 +63,9 @@ from jaxadmm.team.subproblems import solve_agents, solve_load
 
 
 class Settings(NamedTuple):
-    """Numbers of the ADMM solve (arrays; changing them does not recompile).
+    """Numbers of the ADMM solve (arrays; changing them does not recompile). The defaults are
+    the application's (`jaxadmm.app.config`'s solver section): small penalties held for 50
+    outer iterations, the Newton rows at 0.03 of the others, then ×1.3 per iteration to 100.
 
     dual_tolerance: stop needs dual ≤ dual_tolerance·max(1, max|λ|) (the coupling rows'
     multipliers, `duals.dual_scale`).
@@ -78,13 +80,13 @@ class Settings(NamedTuple):
 
     constraint_tolerance: Any = 1e-4
     dual_tolerance: Any = 1e-3
-    penalty_initial: Any = 1.0
-    penalty_scaling: Any = 10.0
-    penalty_max: Any = 1e8
-    newton_penalty_ratio: Any = 1.0
-    penalty_hold: Any = 0
+    penalty_initial: Any = 1e-2
+    penalty_scaling: Any = 1.3
+    penalty_max: Any = 100.0
+    newton_penalty_ratio: Any = 0.03
+    penalty_hold: Any = 50
     lambda_max: Any = 1e8
-    inner: ilqr.Settings = ilqr.Settings(cost_tolerance=1e-4)
+    inner: ilqr.Settings = ilqr.Settings(cost_tolerance=1e-6)
     inner_iterations: Any = 100
     inner_first_iterations: Any = 100
     balance: Any = 10.0
