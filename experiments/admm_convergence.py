@@ -58,9 +58,7 @@ import numpy as np
 
 from jaxadmm.app import build
 from jaxadmm.app import solve as solver
-from jaxadmm.core.status import Status
-from jaxadmm.team import admm, joint, optimality
-from jaxadmm.team import model as tm
+from jaxadmm.team import admm, optimality
 
 common.enable_x64()
 
@@ -217,38 +215,14 @@ def certificate(config, team, data, UL, UA, programs: Compiler) -> dict:
 
 
 def joint_solve(config, programs: Compiler, UL0=None, UA0=None):
-    """The joint AL-iLQR of `config` from the initial controls (None: the config's guess).
-    -> dict(status, converged, cost, violation, outer, solve_ms)."""
-    s = config.solver
-    with build.precision(config):
-        team, data, guess = build.from_config(config)
-        settings = solver.joint_settings(config)
-        static = dict(
-            max_outer_iterations=s["max_outer_iterations"],
-            inner_max_iterations=s["joint_inner_max_iterations"],
-        )
-        dtype = guess.UL.dtype
-        UL0 = guess.UL if UL0 is None else jnp.asarray(UL0, dtype)
-        UA0 = guess.UA if UA0 is None else jnp.asarray(UA0, dtype)
-        key = ("joint", team, tuple(sorted(static.items())))
-        compiled, _ = programs.get(
-            key,
-            lambda: joint.solve.lower(team, data, UL0, UA0, settings, **static),
-            lambda c: None,
-        )
-        t0 = time.perf_counter()
-        sol, XL, UL, XA, UA = jax.block_until_ready(compiled(data, UL0, UA0, settings))
-        t_solve = time.perf_counter() - t0
-        violation = float(sol.max_violation)
-        status = int(sol.status)
-        return dict(
-            status=Status(status).label,
-            converged=status == Status.CONVERGED and bool(np.isfinite(violation)),
-            cost=float(tm.team_cost(team, data, XL, UL, XA, UA)),
-            violation=violation,
-            outer=int(sol.outer_iterations),
-            solve_ms=t_solve * 1e3,
-        )
+    """`common.joint_solve` of `config` from the initial controls (None: the config's guess),
+    its executable from `programs`. -> dict(status, converged, cost, violation, outer,
+    solve_ms)."""
+    out = common.joint_solve(
+        config, UL0, UA0, lambda key, lower: programs.get(key, lower, lambda c: None)[0]
+    )
+    out["solve_ms"] = out.pop("solve_s") * 1e3
+    return out
 
 
 def best_joint(a, b):

@@ -185,6 +185,50 @@ def loop_solves(configs, method="admm"):
     return out, t_compile
 
 
+def joint_solve(config, UL0=None, UA0=None, compiled=None):
+    """The joint AL-iLQR of `config` (`jaxadmm.team.joint.solve`, the config's joint settings)
+    from the initial controls UL0, UA0 (None: the config's guess), timed after compilation.
+
+    compiled: None (compile here) or fn(key, lower) -> the compiled program, for a caller that
+    keeps programs by key (lower() gives the lowered program). -> dict(status, converged,
+    cost, violation, outer, solve_s)."""
+    import jax
+    import numpy as np
+
+    from jaxadmm.app import build
+    from jaxadmm.app import solve as solver
+    from jaxadmm.core.status import Status
+    from jaxadmm.team import joint
+    from jaxadmm.team import model as tm
+
+    s = config.solver
+    with build.precision(config):
+        team, data, guess = build.from_config(config)
+        settings = solver.joint_settings(config)
+        static = dict(
+            max_outer_iterations=s["max_outer_iterations"],
+            inner_max_iterations=s["joint_inner_max_iterations"],
+        )
+        dtype = guess.UL.dtype
+        UL0 = guess.UL if UL0 is None else np.asarray(UL0, dtype)
+        UA0 = guess.UA if UA0 is None else np.asarray(UA0, dtype)
+        lower = lambda: joint.solve.lower(team, data, UL0, UA0, settings, **static)
+        key = ("joint", team, tuple(sorted(static.items())))
+        program = lower().compile() if compiled is None else compiled(key, lower)
+        t0 = time.perf_counter()
+        sol, XL, UL, XA, UA = jax.block_until_ready(program(data, UL0, UA0, settings))
+        t_solve = time.perf_counter() - t0
+        violation, status = float(sol.max_violation), int(sol.status)
+        return dict(
+            status=Status(status).label,
+            converged=status == Status.CONVERGED and bool(np.isfinite(violation)),
+            cost=float(tm.team_cost(team, data, XL, UL, XA, UA)),
+            violation=violation,
+            outer=int(sol.outer_iterations),
+            solve_s=t_solve,
+        )
+
+
 def markdown_table(header, rows) -> str:
     """A Markdown table: header, a list of column titles; rows, lists of cell strings."""
     line = lambda cells: "| " + " | ".join(cells) + " |"

@@ -6,7 +6,7 @@ agent keys changed) this runs, through `jaxadmm.solve`:
 - ADMM with the base config's settings (the defaults) and both stop tests;
 - the joint AL-iLQR from the config's initial guess ("joint, cold");
 - the joint AL-iLQR started from ADMM's plan ("joint from ADMM", `jaxadmm.team.joint.solve`
-  with ADMM's controls as the initial controls).
+  with ADMM's controls as the initial controls, `common.joint_solve`).
 
 Reported per row: status, outer iterations, solve time (one call after compilation, from
 `Solution.solve_time_s`), cost, max violation, the gap to the best joint optimum (the lower
@@ -24,54 +24,15 @@ from __future__ import annotations
 import argparse
 import datetime
 import platform
-import time
 
 import common
-import jax
-import numpy as np
 
 QUICK = {"solver": {"max_outer_iterations": 40}}
 
 
-def joint_from(config, UL0, UA0):
-    """The joint AL-iLQR of `config` from the controls UL0, UA0. -> dict(status, converged,
-    cost, violation, outer, solve_s)."""
-    from jaxadmm.app import build
-    from jaxadmm.app import solve as solver
-    from jaxadmm.core.status import Status
-    from jaxadmm.team import joint
-    from jaxadmm.team import model as tm
-
-    s = config.solver
-    with build.precision(config):
-        team, data, guess = build.from_config(config)
-        dtype = guess.UL.dtype
-        args = (data, np.asarray(UL0, dtype), np.asarray(UA0, dtype), solver.joint_settings(config))
-        static = dict(
-            max_outer_iterations=s["max_outer_iterations"],
-            inner_max_iterations=s["joint_inner_max_iterations"],
-        )
-        compiled = joint.solve.lower(team, *args, **static).compile()
-        t0 = time.perf_counter()
-        sol, XL, UL, XA, UA = jax.block_until_ready(compiled(*args))
-        t_solve = time.perf_counter() - t0
-        status, violation = int(sol.status), float(sol.max_violation)
-        return dict(
-            status=Status(status).label,
-            converged=status == Status.CONVERGED and bool(np.isfinite(violation)),
-            cost=float(tm.team_cost(team, data, XL, UL, XA, UA)),
-            violation=violation,
-            outer=int(sol.outer_iterations),
-            solve_s=t_solve,
-        )
-
-
 def _row(team, method, sol=None, **fields):
     """One result row from a `jaxadmm` Solution (or the fields given)."""
-    from jaxadmm.app import results
-
     if sol is not None:
-        summary = results.summary(sol)
         fields = dict(
             status=sol.status,
             converged=sol.converged,
@@ -80,7 +41,7 @@ def _row(team, method, sol=None, **fields):
             outer=sol.outer_iterations,
             solve_s=sol.solve_time_s,
             stationarity=sol.optimality["value"],
-            realizable=summary["cables"]["realizable"],
+            realizable=sol.summary()["cables"]["realizable"],
         )
     return dict(team=team.name, method=method, **fields)
 
@@ -92,7 +53,7 @@ def run_team(team, quick: bool) -> list[dict]:
     config = common.load(team.base, overrides=team.overrides, quick=QUICK if quick else None)
     admm = jaxadmm.solve(config, "admm")
     cold = jaxadmm.solve(config, "joint")
-    warm = joint_from(config, admm.load_controls, admm.agent_controls)
+    warm = common.joint_solve(config, admm.load_controls, admm.agent_controls)
     rows = [
         _row(team, "admm", admm),
         _row(team, "joint, cold", cold),
