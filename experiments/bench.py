@@ -12,8 +12,10 @@ The ADMM settings are the defaults.
                                                 # 256 also with lane refill; from 16 on also
                                                 # chunks in 2 processes, `--processes 2`)
     python experiments/bench.py --loop 64 --sizes 1 16 256
-    python experiments/bench.py --quick                 # 2 problems, batch of 2 (tests; no
-                                                        # process rows: tests/test_batch.py
+    python experiments/bench.py --quick                 # 2 problems, batch of 2, 20 ADMM
+                                                        # outer iterations, a short L-BFGS
+                                                        # (tests: the mechanics of every row;
+                                                        # no process rows: tests/test_batch.py
                                                         # checks 2 processes against 1)
 
 The optax row is the first batched solver a JAX user would write for the joint problem
@@ -123,16 +125,19 @@ def processes_batch(m, seed, processes):
 
 
 LBFGS = dict(outer=10, inner=200, penalty_initial=1.0, penalty_scaling=3.0, penalty_max=1e4)
+# --quick checks the mechanics of every row, not their results: fewer iterations
+QUICK_LBFGS = dict(LBFGS, outer=2, inner=20)
+QUICK_OVERRIDES = {("solver", "max_outer_iterations"): 20}
 
 
-def lbfgs_batch(configs, width=64):
+def lbfgs_batch(configs, width=64, settings=LBFGS):
     """optax L-BFGS single shooting with an AL outer loop (`baselines.lbfgs_shooting`, the
-    settings `LBFGS`), vmapped over `width` problems at a time. -> (rows, compile s); a problem
+    settings `LBFGS` or `settings`), vmapped over `width` problems at a time. -> (rows, compile s); a problem
     "converged" when its max violation is within solver.constraint_tolerance."""
     from baselines import lbfgs_shooting
 
-    static = {k: LBFGS[k] for k in ("outer", "inner")}
-    numbers = {k: v for k, v in LBFGS.items() if k not in static}
+    static = {k: settings[k] for k in ("outer", "inner")}
+    numbers = {k: v for k, v in settings.items() if k not in static}
 
     def one(data, UL, UA):
         return lbfgs_shooting.solve(team, data, UL, UA, **static, **numbers)
@@ -213,8 +218,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.quick:
         args.loop, args.sizes, args.refill_size = 2, [2], 2
-    config = common.load(None, OVERLAYS)
-    config32 = common.load(None, OVERLAYS, {("problem", "dtype"): "float32"})
+    quick = QUICK_OVERRIDES if args.quick else {}
+    config = common.load(None, OVERLAYS, quick)
+    config32 = common.load(None, OVERLAYS, {**quick, ("problem", "dtype"): "float32"})
     M = max(args.loop, max(args.sizes))
     configs = batch.problem_configs(config, batch.sample_formations(config, M, args.seed))
     loop_cfgs = configs[: args.loop]
@@ -232,7 +238,9 @@ def main(argv=None):
         # the default 64 lanes; one batch size also with the refill scheduler; the loop
         # scheduler with one host thread per CPU core
         for scheduler in (
-            ("chunks", "refill", "loop") if m == args.refill_size else ("chunks", "loop")
+            ("chunks", "refill", "resident", "loop")
+            if m == args.refill_size
+            else ("chunks", "loop")
         ):
             r = batch.solve_batch(config, m, seed=args.seed, progress=False, scheduler=scheduler)
             if scheduler == "chunks":
@@ -255,7 +263,7 @@ def main(argv=None):
                     extra=dict(lane_utilisation=r.lane_utilisation),
                 )
             )
-        lrows, lcompile = lbfgs_batch(configs[:m])
+        lrows, lcompile = lbfgs_batch(configs[:m], settings=QUICK_LBFGS if args.quick else LBFGS)
         rows.append(summarise(f"optax L-BFGS shooting + AL (batch {m})", lrows, ipopt, lcompile))
         # the chunks again in float32, against the float64 chunks on the same problems
         r32 = batch.solve_batch(config32, m, seed=args.seed, progress=False, scheduler="chunks")

@@ -100,11 +100,16 @@ def pytest_runtest_makereport(item, call):
                 "pip install '.[test]' for casadi and playwright), or opt out with "
                 "JAXADMM_CI_ALLOW_SKIPS=1 (.ci/run) / unset JAXADMM_REQUIRE_ALL."
             )
+    return report
+
+
+def pytest_runtest_logreport(report):
+    # runs where the reports are collected: in the only process, or in the pytest-xdist
+    # controller (the workers' reports carry their markers in report.keywords)
     if report.passed and report.when == "call":
         for m in REQUIRED_MARKERS:
-            if item.get_closest_marker(m) is not None:
+            if m in report.keywords:
                 _PASSED[m] = _PASSED.get(m, 0) + 1
-    return report
 
 
 _PASSED: dict[str, int] = {}
@@ -113,7 +118,7 @@ _MISSING: list[str] = []
 
 def pytest_sessionfinish(session, exitstatus):
     kinds = _required_kinds()
-    if not kinds:
+    if not kinds or hasattr(session.config, "workerinput"):  # a pytest-xdist worker
         return
     _MISSING[:] = [k for k in kinds if _PASSED.get(k, 0) == 0]
     if _MISSING and session.exitstatus == 0:
@@ -122,7 +127,7 @@ def pytest_sessionfinish(session, exitstatus):
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
     kinds = _required_kinds()
-    if not kinds:
+    if not kinds or hasattr(config, "workerinput"):
         return
     counts = ", ".join(f"{k}: {_PASSED.get(k, 0)} passed" for k in kinds)
     if _MISSING:

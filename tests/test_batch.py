@@ -166,7 +166,8 @@ def test_loop_scheduler_runs_on_one_device():
 @pytest.fixture(scope="module")
 def results():
     """The same 4 problems on 3 lanes (the fourth takes the first lane that stops) and on 4,
-    and by the chunks scheduler in chunks of 3 (the second one padded)."""
+    by the chunks scheduler in chunks of 3 (the second one padded), by single solves, and on 3
+    lanes refilled inside one compiled program."""
     c = config()
     return {
         3: batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False, scheduler="refill"),
@@ -176,6 +177,9 @@ def results():
         ),
         "loop": batch.solve_batch(
             c, NUM, seed=SEED, progress=False, scheduler="loop", chunk_size=3
+        ),
+        "resident": batch.solve_batch(
+            c, NUM, seed=SEED, chunk_size=3, progress=False, scheduler="resident"
         ),
     }
 
@@ -235,6 +239,15 @@ def test_lanes_refill_and_chunks_agree(results):
     assert lp.lane_iterations == outer.sum() and lp.lane_utilisation == 1.0
     for k in a:
         np.testing.assert_allclose(lp.arrays()[k], a[k], rtol=0, atol=1e-8, err_msg=k)
+    # in-graph refill: the same results; every problem started once, then 3 lanes ·
+    # refill_every per pass of its loop
+    rs = results["resident"]
+    assert rs.scheduler == "resident" and rs.summary()["scheduler"] == "resident"
+    for k in a:
+        np.testing.assert_allclose(rs.arrays()[k], a[k], rtol=0, atol=1e-8, err_msg=k)
+    assert (rs.lane_iterations - NUM) % (3 * every) == 0
+    assert rs.lane_iterations >= outer.sum()
+    assert [s.solve_time_s for s in rs.solutions] == pytest.approx([rs.solve_time_s / NUM] * NUM)
     # the chunk never exceeds the number of problems
     assert batch.chunk_shape(3, 64, 1) == 3 and batch.chunk_shape(3, 64, 4) == 4
     assert batch.chunk_shape(100, 64, 3) == 66
@@ -270,7 +283,7 @@ import sys, numpy as np, jax, jaxadmm
 from jaxadmm.app import batch
 assert len(jax.devices()) == 4, jax.devices()
 c = jaxadmm.load_config(sys.argv[1], sys.argv[4:], overlays=sys.argv[3].split(","))
-for scheduler in ("chunks", "refill"):
+for scheduler in ("chunks", "refill", "resident"):
     r = batch.solve_batch(c, {num}, seed={seed}, chunk_size=4, progress=False,
                           scheduler=scheduler)
     assert (r.devices, r.chunk_size) == (4, 4)
@@ -304,7 +317,7 @@ def test_sharded_equals_unsharded(results, tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     ref = results[4].arrays()
-    for scheduler in ("chunks", "refill"):
+    for scheduler in ("chunks", "refill", "resident"):
         with np.load(f"{out}{scheduler}.npz") as z:
             assert set(z.files) == set(ref)
             for k in ref:

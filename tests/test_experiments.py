@@ -2,7 +2,7 @@
 share experiments/common.py and take their settings from overlay files, not --set lists."""
 
 import ast
-import importlib.util
+import math
 import re
 import sys
 
@@ -101,6 +101,18 @@ def test_bench_ilqr_quick():
     assert all(r["per_iteration_ms"] > 0 for r in rows)
 
 
+def test_agent_sharding_quick():
+    import agent_sharding
+
+    rows = agent_sharding.main(["--quick"])
+    assert [(r["agents"], r["devices"]) for r in rows] == [(4, 1), (4, 2)]
+    # 3 outer iterations each (the cap); the plans agree only to the rounding that the
+    # quadrotors' ill-conditioned first subproblems amplify (tests/test_agent_sharding.py
+    # checks the equality on a well-conditioned team)
+    assert [r["outer"] for r in rows] == [3, 3]
+    assert all(r["solve_s"] > 0 and math.isfinite(r["cost"]) for r in rows)
+
+
 def test_bench_admm_quick():
     import bench_admm
 
@@ -118,24 +130,6 @@ def test_ipopt_baseline_imports_or_skips():
     res = ipopt_joint.solve_joint("B", init="straight_line")
     assert res["success"]
     assert res["cost"] == pytest.approx(3.434193, rel=1e-5)
-
-
-def test_bench_batch_quick():
-    import bench_batch
-
-    rows = bench_batch.main(["--quick", "--config", str(ROOT / "configs" / "r19_3di_3d.toml")])
-    assert [r["size"] for r in rows] == [4]
-    assert all(r["problems_per_s"] > 0 and r["loop_problems_per_s"] > 0 for r in rows)
-
-
-def test_ral20_scaling_quick(tmp_path):
-    import ral20_scaling
-
-    rows = ral20_scaling.main(["--quick", "--out", str(tmp_path)])
-    assert [(r["L"], r["method"]) for r in rows] == [(3, "admm"), (3, "joint")]
-    assert all(r["success"] for r in rows), rows
-    assert (tmp_path / "time_vs_L.png").stat().st_size > 1000
-    assert "| 3 | admm |" in (tmp_path / "table.md").read_text()
 
 
 def test_ral20_scenarios_quick(tmp_path):
@@ -162,37 +156,6 @@ def test_generated_teams_quick(tmp_path):
     assert admm["within_1pct"] == (admm["converged"] and admm["gap"] <= 0.01)
     text = out.read_text()
     assert "| g00-" in text and "of 1 converged" in text
-
-
-def test_bench_quick():
-    import bench
-
-    rows = bench.main(["--quick"])
-    methods = [r["method"] for r in rows]
-    by = dict(zip(methods, rows))
-    tail = [m for m in methods if m != "casadi+ipopt (loop)"]
-    assert tail[:4] == [
-        "jaxadmm joint (loop)",
-        "jaxadmm admm (loop)",
-        "jaxadmm admm (batch 2, chunks)",
-        "jaxadmm admm (batch 2, refill)",
-    ]
-    assert tail[4].startswith("jaxadmm admm (batch 2, loop ×")
-    assert tail[5:] == [
-        "optax L-BFGS shooting + AL (batch 2)",
-        "jaxadmm admm (batch 2, chunks, float32)",
-    ]
-    assert all(r["problems_per_s"] > 0 for r in rows)
-    assert 0 < by["jaxadmm admm (batch 2, refill)"]["lane_utilisation"] <= 1
-    assert by[tail[4]]["lane_utilisation"] == 1
-    f32 = by["jaxadmm admm (batch 2, chunks, float32)"]  # against the float64 chunks
-    assert 0 <= f32["same_status_f64"] <= 1
-    joint = by["jaxadmm joint (loop)"]
-    assert joint["success"] == 1.0
-    if importlib.util.find_spec("casadi") is not None:  # with CasADi the Ipopt row is there
-        assert methods[0] == "casadi+ipopt (loop)"
-    if methods[0] == "casadi+ipopt (loop)":  # the joint solve reaches Ipopt's cost or better
-        assert joint["median_cost_gap"] < 0.05
 
 
 def test_penalty_study_quick():

@@ -36,7 +36,7 @@ GUESSES = ("static", "hover", "constant", "uniform", "trim")
 FORMATION_PRESETS = ("ral20",)
 PENALTY_SCHEDULES = ("geometric", "adaptive")
 PRESOLVE_COSTS = ("load", "team")
-BATCH_SCHEDULERS = ("chunks", "refill", "loop")
+BATCH_SCHEDULERS = ("chunks", "refill", "resident", "loop")
 DEFAULT_CONFIG = "r19_3quad"
 QUADROTOR_BODY_RADIUS = 0.275  # m: arm length plus a propeller radius, for formation spacing
 DEFAULT_GOAL_DISTANCE = 10.0  # m along +x from the load's start: the default formation.load_goal
@@ -219,6 +219,15 @@ SCHEMA: dict[str, dict[str, Field]] = {
             doc="whose costs the presolve minimises: 'load' (the load's own) or "
             "'team' (the load's and the carried agents')",
         ),
+        "agent_devices": F(
+            "int",
+            1,
+            low=1,
+            high=4096,
+            doc="ADMM single solves: the devices the agents' subproblems are spread over "
+            "(num_agents/agent_devices agents each; num_agents must be a multiple); the joint "
+            "and rounds methods use one",
+        ),
         "joint_penalty_initial": F("float", 1.0, **POS, doc="joint AL-iLQR: first penalty"),
         "joint_penalty_scaling": F("float", 10.0, low=1.0, doc="joint AL-iLQR: growth"),
         "joint_penalty_max": F("float", 1e8, **POS, doc="joint AL-iLQR: largest penalty"),
@@ -328,7 +337,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
             choices=BATCH_SCHEDULERS,
             doc="'chunks': each chunk of lanes runs until its slowest problem "
             "stops; 'refill': a lane whose problem stopped takes the next one; "
-            "'loop': single solves, `threads` at a time (one device)",
+            "'resident': the same refill inside one compiled program (the host out of the "
+            "loop); 'loop': single solves, `threads` at a time (one device)",
         ),
         "refill_every": F(
             "int",
@@ -685,6 +695,14 @@ def _check_consistency(source, c):
             source,
             "formation.cable_length",
             f"must be one number or {b} (num_agents), got {len(v)}",
+        )
+    k = c["solver"]["agent_devices"]
+    if b % k:
+        _fail(
+            source,
+            "solver.agent_devices",
+            f"must divide num_agents = {b} (each device solves num_agents/agent_devices "
+            f"agents), got {k}",
         )
     if isinstance(ag["mass"], list) and len(ag["mass"]) != b:
         _fail(

@@ -23,6 +23,7 @@ from jaxadmm.core import auglag, ilqr
 from jaxadmm.core.status import Status, tally
 from jaxadmm.team import admm, joint, optimality, rounds
 from jaxadmm.team import model as tm
+from jaxadmm.team.subproblems import AGENT_AXIS
 
 
 @dataclasses.dataclass
@@ -113,9 +114,25 @@ def presolve_mode(config: Config) -> str:
     return s["presolve_cost"] if s["presolve"] else "none"
 
 
+def agent_mesh(config: Config):
+    """The 1-D mesh ("agents",) of the first solver.agent_devices devices, or None for one.
+    ConfigError when JAX sees fewer devices."""
+    k = config.solver["agent_devices"]
+    if k == 1:
+        return None
+    devices = jax.devices()
+    if k > len(devices):
+        raise ConfigError(
+            f"{config.source}: solver.agent_devices: JAX sees {len(devices)} device(s) "
+            f"({devices[0].platform}; on CPU, XLA_FLAGS=--xla_force_host_platform_device_count"
+            f"=K gives K), got {k}"
+        )
+    return jax.sharding.Mesh(np.array(devices[:k]), (AGENT_AXIS,))
+
+
 def admm_static(config: Config, method: str, progress: Callable | None = None) -> dict:
-    """The static (compile-time) arguments of `admm.solve` for `config` and `method`;
-    progress: None or the host callback of `admm.step`."""
+    """The static (compile-time) arguments of `admm.solve` for `config` and `method`, but the
+    agents' mesh (`agent_mesh`); progress: None or the host callback of `admm.step`."""
     s = config.solver
     return dict(
         order="load_first" if method == "admm" else "agents_first",
@@ -160,9 +177,10 @@ def solve(config: Config, method: str | None = None, progress: Callable | None =
         raise ConfigError(
             f"{config.source}: solver.method: must be one of {', '.join(METHODS)}; got {method!r}"
         )
+    mesh = agent_mesh(config) if method in ("admm", "admm-parallel") else None
     with build.precision(config):
         team, data, guess = build.from_config(config)
-        out = _solve(config, method, progress, team, data, guess)
+        out = _solve(config, method, progress, team, data, guess, mesh)
         out.optimality = certificate(config, team, data, out.load_controls, out.agent_controls)
         return out
 
@@ -220,7 +238,9 @@ def optimality_test(c: optimality.Certificate, tolerance) -> dict:
     return test
 
 
-def _solve(config: Config, method: str, progress: Callable | None, team, data, guess) -> Solution:
+def _solve(
+    config: Config, method: str, progress: Callable | None, team, data, guess, mesh=None
+) -> Solution:
     if method == "rounds":
         s = config.solver
         settings = joint_settings(config)
@@ -237,14 +257,15 @@ def _solve(config: Config, method: str, progress: Callable | None, team, data, g
         return rounds_solution(config, jax.tree.map(np.asarray, sol), t_solve, t_compile)
     if method != "joint":
         settings = admm_settings(config)
-        static = admm_static(config, method, progress)
+        static = dict(admm_static(config, method, progress), agent_mesh=mesh)
         compiled, t_compile = _timed_compile(
             "admm.solve",
             admm.solve,
             (team,),
             (data, guess.UL, guess.UA, settings),
             static,
-            serializable=progress is None,
+            # programs over a device mesh are compiled for those devices: not exported
+            serializable=progress is None and mesh is None,
         )
         sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
         return admm_solution(config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile)

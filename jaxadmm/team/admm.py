@@ -189,6 +189,7 @@ def init(
     store_iterates: bool = False,
     X0=None,
     presolve: bool | str = False,
+    duals=None,
 ) -> State:
     """The state before the first outer iteration, from the initial controls UL0: (N-1, nuL),
     UA0: (b, N-1, nu).
@@ -199,6 +200,8 @@ def init(
     presolve: "none" (or False), "load" (or True: start from `presolve_load`, the load solved
     alone, the agents in formation around it) or "team" (the same with the carried agents'
     costs, `TeamCarried`). max_outer_iterations (static) sizes the histories.
+    duals: None (multipliers 0, the initial penalties of `settings`) or (lam, mu): `Duals` to
+    start from (a warm start: `receding.shift_duals` of an earlier plan's).
     """
     presolve = {False: "none", True: "load"}.get(presolve, presolve)
     if presolve not in PRESOLVES:
@@ -215,6 +218,8 @@ def init(
     stage = mu0.eq.stage  # the last column: distance; the others: the Newton rows
     stage = stage.at[..., :-1].set(stage[..., :-1] * settings.newton_penalty_ratio)
     mu0 = mu0._replace(eq=mu0.eq._replace(stage=stage))
+    if duals is not None:
+        lam0, mu0 = (jax.tree.map(lambda a, b: jnp.asarray(a, b.dtype), d, c0) for d in duals)
     scalar = jax.ShapeDtypeStruct((), dtype)
     history = loop.buffers(
         History(
@@ -248,16 +253,18 @@ def running(s: State):
     return loop.running(s)
 
 
-def _outer(team, data, settings, order, schedule, inner_max_iterations, progress, store, s, i):
+def _outer(
+    team, data, settings, order, schedule, inner_max_iterations, progress, store, mesh, s, i
+):
     """One outer iteration from the iterate s (i: outer iterations done) -> `loop.Step`."""
     cap = jnp.where(i == 0, settings.inner_first_iterations, settings.inner_iterations)
     args = (settings, cap, inner_max_iterations)
     if order == "load_first":
         L = solve_load(team, data, s.XA, s.UA, s.lam, s.mu, s.UL, *args)
-        A = solve_agents(team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args)
+        A = solve_agents(team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh)
         c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
     else:
-        A = solve_agents(team, data, s.XL, s.UL, s.XA, s.lam, s.mu, s.UA, *args)
+        A = solve_agents(team, data, s.XL, s.UL, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh)
         L = solve_load(team, data, A.X, A.U, s.lam, s.mu, s.UL, *args)
         c_half = constraint_values(team, data, s.XL, s.UL, A.X, A.U)
     c = constraint_values(team, data, L.X, L.U, A.X, A.U)
@@ -329,6 +336,7 @@ def step(
     schedule: str = "geometric",
     inner_max_iterations: int = 100,
     progress: Callable | None = None,
+    agent_mesh=None,
 ) -> State:
     """One outer iteration (the module docstring): both blocks, multipliers, penalties,
     residuals, stop test, history. A non-finite iteration keeps the previous iterate, records
@@ -336,11 +344,22 @@ def step(
 
     progress: None, or fn(iteration, max_violation, dual_residual, cost, penalty, XL, XA)
     called on the host (NumPy arguments) after the iteration, whatever its outcome.
+    agent_mesh: None, or a 1-D Mesh ("agents",) over which the agents' subproblems are
+    spread (`subproblems.solve_agents`).
     """
     _check_progress(progress)
     store = s.history.iterates is not None
     body = functools.partial(
-        _outer, team, data, settings, order, schedule, inner_max_iterations, progress, store
+        _outer,
+        team,
+        data,
+        settings,
+        order,
+        schedule,
+        inner_max_iterations,
+        progress,
+        store,
+        agent_mesh,
     )
     return loop.advance(body, s)
 
@@ -389,6 +408,7 @@ def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
         "store_iterates",
         "progress",
         "presolve",
+        "agent_mesh",
     ),
 )
 def solve(
@@ -405,15 +425,20 @@ def solve(
     progress: Callable | None = None,
     X0=None,
     presolve: bool | str = False,
+    agent_mesh=None,
+    duals=None,
 ) -> Solution:
     """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu): `init`, then `step`
     in one `lax.while_loop` while `running`, then `finish` (X0, presolve: see `init`).
 
     progress (static; hashable, compared by identity for a function): None, or the host
-    callback of `step`, compiled in only when given.
+    callback of `step`, compiled in only when given. agent_mesh (static): see `step`.
+    duals: see `init`.
     """
     _check_progress(progress)
-    s = init(team, data, UL0, UA0, settings, max_outer_iterations, store_iterates, X0, presolve)
+    s = init(
+        team, data, UL0, UA0, settings, max_outer_iterations, store_iterates, X0, presolve, duals
+    )
     body = functools.partial(
         step,
         team,
@@ -423,5 +448,6 @@ def solve(
         schedule=schedule,
         inner_max_iterations=inner_max_iterations,
         progress=progress,
+        agent_mesh=agent_mesh,
     )
     return finish(team, data, jax.lax.while_loop(running, body, s))

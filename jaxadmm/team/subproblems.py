@@ -196,15 +196,33 @@ def _agent_data(team: tm.Team, data: tm.TeamData, XL, UL, XA, lam: Duals, mu: Du
     )
 
 
-def solve_agents(team, data, XL, UL, XA, lam, mu, UA, settings, cap, inner_max_iterations):
+AGENT_AXIS = "agents"
+
+
+def solve_agents(
+    team, data, XL, UL, XA, lam, mu, UA, settings, cap, inner_max_iterations, mesh=None
+):
     """All agent subproblems as one vmapped iLQR call (XA: the agents' previous trajectories,
-    seen by the separation constraints). -> ilqr.Solution with a leading b."""
+    seen by the separation constraints). -> ilqr.Solution with a leading b.
+
+    mesh: None, or a 1-D `jax.sharding.Mesh` with axis `AGENT_AXIS` ("agents") over D devices
+    (b a multiple of D): each device solves its b/D agents (`jax.shard_map`, no collective
+    inside, so a device's iLQR loops stop when its own agents' do)."""
     problem = AgentSubproblem(team)
 
     def one(d, x0, U0):
         return ilqr.solve(problem, d, x0, U0, settings.inner, inner_max_iterations, cap)
 
-    return jax.vmap(one)(_agent_data(team, data, XL, UL, XA, lam, mu), data.x0_agents, UA)
+    agents = jax.vmap(one)
+    if mesh is not None:
+        split = jax.sharding.PartitionSpec(AGENT_AXIS)
+        sharded = jax.shard_map(agents, mesh=mesh, in_specs=split, out_specs=split, check_vma=False)
+        # inputs and result replicated, so that nothing around the call (the load's solve,
+        # the duals, the loop's carry) is partitioned: one all-gather per call
+        whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+        pin = lambda tree: jax.lax.with_sharding_constraint(tree, whole)
+        agents = lambda *a: pin(sharded(*pin(a)))
+    return agents(_agent_data(team, data, XL, UL, XA, lam, mu), data.x0_agents, UA)
 
 
 def solve_load(team, data, XA, UA, lam, mu, UL, settings, cap, inner_max_iterations):

@@ -60,6 +60,11 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
             f"{config.source}: solver.method: batches solve with admm or "
             f"admm-parallel, got {method!r}"
         )
+    if config.solver["agent_devices"] != 1:
+        raise ConfigError(
+            f"{config.source}: solver.agent_devices: single solves only (a batch spreads its "
+            f"problems over the devices, --devices); set 1, got {config.solver['agent_devices']}"
+        )
     scheduler = scheduler or config.batch["scheduler"]
     if scheduler not in BATCH_SCHEDULERS:
         raise ConfigError(
@@ -79,7 +84,7 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
     if scheduler == "loop" and (len(devs) > 1 or jax.process_count() > 1):
         raise ConfigError(
             f"{config.source}: batch.scheduler: 'loop' runs on one device of "
-            f"one host; use 'chunks' or 'refill' to shard over {len(devs)}"
+            f"one host; use 'chunks', 'refill' or 'resident' to shard over {len(devs)}"
         )
     seed = config.batch["seed"] if seed is None else seed
     samples = sample_formations(config, num, seed)

@@ -1,4 +1,4 @@
-"""The three ways a batch's problems are run on C lanes (`batch.scheduler`).
+"""The four ways a batch's problems are run on C lanes (`batch.scheduler`).
 
 - "chunks": `jax.jit(jax.vmap(admm.solve))` per chunk of C problems; the batched
   `lax.while_loop` runs until every lane of the chunk (of the device's share of it, with
@@ -10,14 +10,20 @@
   statuses, collects the solutions of the problems that stopped and places the next problems
   (initialised C at a time, ahead of need) into the freed lanes. A slow problem holds one lane,
   not the batch.
+- "resident": the refill inside one compiled program (brax's auto-reset of finished
+  environments): every problem is started at once (`admm.init` and the first outer
+  iteration), then C lanes advance `batch.refill_every` outer iterations per pass of one
+  `lax.while_loop`, and a lane whose problem stopped writes its solution into the output
+  buffer and takes the next started problem, all on the device; the host is not in the loop.
+  With several devices each one runs its own share of the problems on its own C/K lanes.
 - "loop": no vmap; the single-problem `admm.solve` (the executable `jaxadmm.solve` compiles)
   called on every problem from `batch.threads` host threads at once; one device only.
 
 Each scheduler takes a `Lanes` context (built by `solve_batch`), fills `lanes.out[i]` with
 problem i's `admm.Solution` (NumPy) and `lanes.times[i]` with its solve time (loop: its own
 call; chunks: its chunk's time over the chunk's problems; refill: each compiled call's time
-over the problems in its lanes, summed over the calls it was in), and returns the lane
-iterations it computed.
+over the problems in its lanes, summed over the calls it was in; resident: the call's time
+over its problems), and returns the lane iterations it computed.
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxadmm.app.batch.devices import lane, per_device, to_host
+from jaxadmm.app.batch.devices import lane, per_device, stack, to_host
 from jaxadmm.core.status import Status
 from jaxadmm.team import admm
 
@@ -78,15 +84,11 @@ def _batched_solver(team, static: tuple, mesh):
     return jax.jit(per_device(lanes, mesh, (True, True, True, False)))
 
 
-@functools.lru_cache(maxsize=16)
-def lane_functions(team, static: tuple, mesh=None):
-    """The compiled pieces of the refill scheduler, each vmapped over W lanes:
-    start(data, UL0, UA0, settings) -> admm.State after `admm.init` and the first outer
-    iteration (the one with the larger inner cap, done for a whole group at once);
-    advance(data, states, settings, n) -> the states after n more outer iterations (a lane
-    that stopped is left as it is); finish(data, states) -> admm.Solution;
-    place(states, data, new_states, new_data, mask, src) -> lanes j with mask[j] take row
-    src[j] of the new states and data."""
+def _lane_pieces(team, static: tuple):
+    """The one-lane pieces of the lane schedulers: start(data, UL0, UA0, settings) ->
+    admm.State after `admm.init` and the first outer iteration; advance(data, s, settings, n)
+    -> the state after n more outer iterations (a stopped lane left as it is);
+    finish(data, s) -> admm.Solution."""
     st = dict(static)
     init_kw = dict(
         max_outer_iterations=st["max_outer_iterations"],
@@ -97,19 +99,34 @@ def lane_functions(team, static: tuple, mesh=None):
         order=st["order"], schedule=st["schedule"], inner_max_iterations=st["inner_max_iterations"]
     )
 
-    def init_one(data, UL0, UA0, settings):
-        return admm.init(team, data, UL0, UA0, settings, **init_kw)
+    def start(data, UL0, UA0, settings):
+        s = admm.init(team, data, UL0, UA0, settings, **init_kw)
+        return admm.step(team, data, s, settings, **step_kw)
 
-    def start_one(data, UL0, UA0, settings):
-        return admm.step(team, data, init_one(data, UL0, UA0, settings), settings, **step_kw)
-
-    def advance_one(data, s, settings, n):
+    def advance(data, s, settings, n):
         def body(_, s):
             new = admm.step(team, data, s, settings, **step_kw)
             go = admm.running(s)
             return jax.tree.map(lambda a, b: jnp.where(go, a, b), new, s)
 
         return lax.fori_loop(0, n, body, s)
+
+    def finish(data, s):
+        return admm.finish(team, data, s)
+
+    return start, advance, finish
+
+
+@functools.lru_cache(maxsize=16)
+def lane_functions(team, static: tuple, mesh=None):
+    """The compiled pieces of the refill scheduler, each vmapped over W lanes:
+    start(data, UL0, UA0, settings) -> admm.State after `admm.init` and the first outer
+    iteration (the one with the larger inner cap, done for a whole group at once);
+    advance(data, states, settings, n) -> the states after n more outer iterations (a lane
+    that stopped is left as it is); finish(data, states) -> admm.Solution;
+    place(states, data, new_states, new_data, mask, src) -> lanes j with mask[j] take row
+    src[j] of the new states and data."""
+    start_one, advance_one, finish_one = _lane_pieces(team, static)
 
     def place(states, data, new_states, new_data, mask, src):
         def take(new, old):
@@ -120,7 +137,7 @@ def lane_functions(team, static: tuple, mesh=None):
 
     start = jax.vmap(start_one, in_axes=(0, 0, 0, None))
     advance = jax.vmap(advance_one, in_axes=(0, 0, None, None))
-    finish = jax.vmap(lambda data, s: admm.finish(team, data, s))
+    finish = jax.vmap(finish_one)
     return dict(
         start=jax.jit(per_device(start, mesh, (True, True, True, False))),
         advance=jax.jit(per_device(advance, mesh, (True, True, False, False))),
@@ -255,4 +272,107 @@ def run_refill(lanes: Lanes) -> int:
         work += len(held) * int(n)
 
 
-SCHEDULERS = {"chunks": run_chunks, "refill": run_refill, "loop": run_loop}
+class _Resident(NamedTuple):
+    """The carry of `resident_solver`'s loop: states, data: the C lanes' (leading C); held:
+    (C,) int32 the problem in each lane, -1 idle; next: () the next problem to place; out: the
+    admm.Solution buffer of all P problems; passes: () loop passes so far."""
+
+    states: Any
+    data: Any
+    held: jax.Array
+    next: jax.Array
+    out: Any
+    passes: jax.Array
+
+
+@functools.lru_cache(maxsize=16)
+def resident_solver(team, static: tuple, mesh, width: int):
+    """jit: (data, UL0, UA0 of P problems, settings, n) -> (admm.Solution of the P problems,
+    loop passes ()): the refill of `run_refill` inside one compiled program over `width` lanes
+    (per device with a mesh: each device its share of the problems on width/K lanes, its own
+    loop). Every problem is started first (vmapped over P); each pass advances the lanes n
+    outer iterations, writes the solutions of the lanes that stopped into the output buffer
+    and places the next started problems in the freed lanes."""
+    start_one, advance_one, finish_one = _lane_pieces(team, static)
+    K = 1 if mesh is None else mesh.devices.size
+
+    def run(data, UL0, UA0, settings, n):
+        P = UL0.shape[0]
+        C = min(width // K, P)
+        started = jax.vmap(start_one, in_axes=(0, 0, 0, None))(data, UL0, UA0, settings)
+        finish = jax.vmap(finish_one)
+        first = lambda tree: jax.tree.map(lambda a: a[:C], tree)
+
+        def pick(take, rows, new, old):
+            def leaf(a, b):
+                m = take.reshape(take.shape + (1,) * (b.ndim - 1))
+                return jnp.where(m, a[rows], b)
+
+            return jax.tree.map(leaf, new, old)
+
+        def body(c: _Resident) -> _Resident:
+            states = jax.vmap(advance_one, in_axes=(0, 0, None, None))(
+                c.data, c.states, settings, n
+            )
+            stopped = (c.held >= 0) & ~jax.vmap(admm.running)(states)
+            done = finish(c.data, states)
+            dest = jnp.where(stopped, c.held, P)  # P: past the buffer, dropped
+            out = jax.tree.map(lambda o, s: o.at[dest].set(s, mode="drop"), c.out, done)
+            free = stopped | (c.held < 0)
+            src = c.next + jnp.cumsum(free, dtype=jnp.int32) - 1
+            take = free & (src < P)
+            rows = jnp.minimum(src, P - 1)
+            states = pick(take, rows, started, states)
+            lane_data = pick(take, rows, data, c.data)
+            held = jnp.where(take, src, jnp.where(stopped, -1, c.held))
+            nxt = c.next + jnp.sum(take, dtype=jnp.int32)
+            return _Resident(states, lane_data, held, nxt, out, c.passes + 1)
+
+        init = _Resident(
+            first(started),
+            first(data),
+            jnp.arange(C, dtype=jnp.int32),
+            jnp.int32(C),
+            finish(data, started),
+            jnp.int32(0),
+        )
+        c = lax.while_loop(lambda c: jnp.any(c.held >= 0), body, init)
+        return c.out, c.passes[None]
+
+    sharded = per_device(run, mesh, (True, True, True, False, False))
+    return jax.jit(sharded)
+
+
+def run_resident(lanes: Lanes) -> int:
+    """All problems through C lanes in one compiled call (`resident_solver`), the problems
+    padded to a multiple of the K devices. -> lane iterations computed (every problem's first
+    outer iteration, then C·refill_every per pass of the slowest device's loop)."""
+    K = lanes.num_devices
+    total = -(-lanes.num // K) * K
+    idx = list(range(lanes.num)) + [lanes.num - 1] * (total - lanes.num)
+    t0 = time.perf_counter()
+    data, UL, UA = lanes.put(stack([lanes.problem(i) for i in idx]))
+    lanes.clock["build"] += time.perf_counter() - t0
+    fn = resident_solver(
+        lanes.team, tuple(sorted(lanes.static.items())), lanes.mesh, min(lanes.width, total)
+    )
+    before = lanes.clock["solve"]
+    out, passes = to_host(
+        lanes.call(fn, data, UL, UA, lanes.settings, np.int32(lanes.refill_every))
+    )
+    seconds = lanes.clock["solve"] - before
+    for i in range(lanes.num):
+        lanes.out[i] = lane(out, i)
+        lanes.times[i] = seconds / lanes.num
+    if lanes.bar is not None:
+        lanes.bar.update(lanes.num)
+    C = min(lanes.width, total)
+    return total + C * lanes.refill_every * int(np.max(passes))
+
+
+SCHEDULERS = {
+    "chunks": run_chunks,
+    "refill": run_refill,
+    "resident": run_resident,
+    "loop": run_loop,
+}
