@@ -34,6 +34,9 @@ _EXPORTS = {
     "solve": ("jaxadmm.app.solve", "solve"),
     "Status": ("jaxadmm.core.status", "Status"),
     "batch": ("jaxadmm.app.batch", None),
+    "mpc": ("jaxadmm.app.mpc", "run"),
+    "ClosedLoop": ("jaxadmm.app.mpc", "ClosedLoop"),
+    "save_closed_loop": ("jaxadmm.app.mpc_results", "save"),
 }
 
 __all__ = sorted(k for k in _EXPORTS if k != "batch")

@@ -178,3 +178,16 @@ def test_startup_quick():
     assert runs[2:4] == ["solve, caches off", "solve, first (empty cache)"]
     assert runs[4].startswith("solve, cached")
     assert all(r["wall_s"] > 0 for r in rows)
+
+
+def test_mpc_bench_quick():
+    import mpc_bench
+
+    rows = mpc_bench.main(["--quick"])
+    assert [r["variant"] for r in rows] == list(mpc_bench.VARIANTS)
+    defaults, budget, cold = rows
+    assert budget["warm_outer"] == 15
+    # the cold reference solves the warm replans' problems from the same states
+    assert defaults["cold_outer"] > defaults["warm_outer"]
+    assert cold["warm_outer"] > defaults["warm_outer"]
+    assert all(r["replans"] == 3 and r["warm_ms"] > 0 for r in rows)

@@ -1,10 +1,11 @@
-"""Command line: `jaxadmm solve [CONFIG] ...`, `jaxadmm batch [CONFIG] --num M ...` and
-`jaxadmm view RUN_DIR ...`.
+"""Command line: `jaxadmm solve [CONFIG] ...`, `jaxadmm batch [CONFIG] --num M ...`,
+`jaxadmm mpc [CONFIG] ...` and `jaxadmm view RUN_DIR ...`.
 
-Exit codes: 0 converged (or viewer closed), 1 solved but not converged (the result is still
-saved, marked with its status), 2 bad input (one line on stderr, no traceback, nothing
-written: the config, the overrides and the output directory are all checked before anything is
-compiled) or results that could not be written.
+Exit codes: 0 converged (mpc: the load reached its goal; or viewer closed), 1 solved but not
+converged (the result is still saved, marked with its status; mpc: the goal was not reached),
+2 bad input (one line on stderr, no traceback, nothing written: the config, the overrides and
+the output directory are all checked before anything is compiled) or results that could not
+be written.
 """
 
 from __future__ import annotations
@@ -110,6 +111,24 @@ def build_parser() -> argparse.ArgumentParser:
     _config_options(b)
     b.add_argument("--force", action="store_true", help="overwrite an existing batch")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
+    m = sub.add_parser(
+        "mpc",
+        help="fly the problem in closed loop: replan with warm-started ADMM every period, "
+        "on a simulated plant with the [mpc] section's disturbances",
+    )
+    m.add_argument("config", nargs="?", help="TOML config (default: built-in r19_3quad)")
+    m.add_argument("--steps", type=int, metavar="S", help="control periods at most (mpc.steps)")
+    m.add_argument(
+        "--scenarios",
+        type=int,
+        default=1,
+        metavar="M",
+        help="fly M disturbance seeds at once, vmapped (default 1)",
+    )
+    m.add_argument("--out", help="output directory (default runs/<config name>_mpc/)")
+    _config_options(m)
+    m.add_argument("--force", action="store_true", help="overwrite an existing closed loop")
+    m.add_argument("--quiet", action="store_true", help="no per-replan lines")
     v = sub.add_parser("view", help="serve the 3-D viewer of a run or batch directory")
     v.add_argument("run_dir")
     v.add_argument("--host", default="127.0.0.1")
@@ -319,6 +338,85 @@ def cmd_batch(args) -> int:
     return 0 if result.num_converged == result.num_problems else 1
 
 
+def cmd_mpc(args) -> int:
+    """Exit 0 when the load reached its goal, 1 otherwise (still written), 2 on bad input."""
+    from jaxadmm.app import mpc_results
+    from jaxadmm.app import results as io
+    from jaxadmm.app.cache import enable_compilation_cache
+    from jaxadmm.app.config import ConfigError, load_config
+    from jaxadmm.app.mpc import check, run, run_scenarios
+    from jaxadmm.core.status import describe
+
+    try:
+        overrides = list(args.set)
+        if args.steps is not None:
+            overrides.append(f"mpc.steps={args.steps}")
+        config = load_config(args.config, overrides, args.overlay)
+        check(config)
+        if args.scenarios < 1:
+            raise ConfigError(f"--scenarios: must be at least 1, got {args.scenarios}")
+        out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"{config.name}_mpc"
+        mpc_results.check_writable(out, args.force)
+    except (ConfigError, io.OutputExistsError) as e:
+        return _error(str(e))
+    cache = enable_compilation_cache()
+    m = config.mpc
+    print(
+        f"jaxadmm mpc: {config.name} ({config.problem['num_agents']} "
+        f"{config.problem['agent']}s), {m['horizon']} horizon, plant {m['plant']} "
+        f"({m['plant_integrator']} x {m['substeps']}), replan {m['replan']} "
+        f"({m['outer_iterations']} outer iterations)",
+        flush=True,
+    )
+    print(f"  compiling (persistent cache: {cache or 'off'}) and flying ...", flush=True)
+
+    def progress(j, r):
+        if not args.quiet:
+            print(
+                f"  step {j:4d}  knot {r['knot']:4d}  {describe(r['status']):<14} "
+                f"outer {r['outer']:4d}  solve {r['solve_time'] * 1e3:8.1f} ms",
+                flush=True,
+            )
+
+    if args.scenarios > 1:
+        runs = run_scenarios(config, args.scenarios, progress=progress)
+        closed = runs[0]
+    else:
+        runs = closed = run(config, progress=progress)
+    try:
+        mpc_results.save(runs, out, force=args.force)
+    except (OSError, io.OutputExistsError) as e:
+        return _error(f"{out}: cannot write results: {e}")
+    sm = closed.summary()
+    rate = sm["replan_rate_hz"]
+    print(
+        f"  stop: {closed.stop}; goal error {sm['goal_error_m']:.3g} m (open loop "
+        f"{sm['open_loop_goal_error_m']:.3g} m); replans {sm['replans']}: "
+        + ", ".join(f"{k} {v}" for k, v in sm["statuses"].items())
+        + f"\n  first solve {sm['replan_solve_time_s']['first']:.2f} s; warm replans median "
+        + (
+            f"{sm['replan_solve_time_s']['median_warm'] * 1e3:.1f} ms ({rate:.1f} Hz), "
+            f"{sm['replan_outer_iterations']['median_warm']:.0f} outer iterations"
+            if rate
+            else "-"
+        )
+        + f"; compile {sm['compile_time_s']:.2f} s"
+        + f"\n  wrote {out}/ (closed_loop.npz, mpc_summary.json, closed_loop.png"
+        + (", scenarios.npz)" if args.scenarios > 1 else ")"),
+        flush=True,
+    )
+    if args.scenarios > 1:
+        many = mpc_results.scenarios_summary(runs)
+        print(
+            f"  scenarios: {many['reached_goal']}/{many['count']} reached the goal; goal error "
+            f"median {many['goal_error_m']['median']:.3g} m, max {many['goal_error_m']['max']:.3g}"
+            f" m (open loop median {many['open_loop_goal_error_m']['median']:.3g} m)",
+            flush=True,
+        )
+        return 0 if many["reached_goal"] == many["count"] else 1
+    return 0 if closed.stop == "goal" else 1
+
+
 def cmd_view(args) -> int:
     from jaxadmm.viewer import view_command
 
@@ -338,6 +436,8 @@ def main(argv=None) -> int:
             return cmd_solve(args)
         if args.command == "batch":
             return cmd_batch(args)
+        if args.command == "mpc":
+            return cmd_mpc(args)
         return cmd_view(args)
     except KeyboardInterrupt:
         return _error("interrupted")

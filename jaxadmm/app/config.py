@@ -29,6 +29,7 @@ from jaxadmm.core.integrators import INTEGRATORS
 from jaxadmm.models import CABLE_MODELS, Body, Quadrotor, double_integrator
 from jaxadmm.models import load as load_body
 from jaxadmm.models.body_problem import BodyProblem
+from jaxadmm.team.plant import PLANTS
 
 AGENTS = ("quadrotor", "double_integrator")
 METHODS = ("admm", "admm-parallel", "joint", "rounds")
@@ -37,6 +38,8 @@ FORMATION_PRESETS = ("ral20",)
 PENALTY_SCHEDULES = ("geometric", "adaptive")
 PRESOLVE_COSTS = ("load", "team")
 BATCH_SCHEDULERS = ("chunks", "refill", "resident", "loop")
+MPC_HORIZONS = ("fixed", "shrinking")
+MPC_REPLANS = ("tolerance", "budget")
 DEFAULT_CONFIG = "r19_3quad"
 QUADROTOR_BODY_RADIUS = 0.275  # m: arm length plus a propeller radius, for formation spacing
 DEFAULT_GOAL_DISTANCE = 10.0  # m along +x from the load's start: the default formation.load_goal
@@ -356,6 +359,104 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
     },
 }
+SCHEMA["mpc"] = {  # `jaxadmm mpc`: receding-horizon replanning in closed loop (jaxadmm.app.mpc)
+    "steps": F(
+        "int",
+        None,
+        optional=True,
+        low=1,
+        high=100000,
+        doc="control periods at most (default: the problem's horizon, twice it with a fixed "
+        "horizon); the loop stops earlier when the load is at its goal",
+    ),
+    "period": F(
+        "float",
+        None,
+        optional=True,
+        **POS,
+        doc="seconds between replans, a whole number of knots (default problem.horizon/"
+        "(knots − 1)); the first controls of each plan over the period are flown",
+    ),
+    "horizon": F(
+        "str",
+        "shrinking",
+        choices=MPC_HORIZONS,
+        doc="'shrinking': the plans end at the problem's end (one program per plan length); "
+        "'fixed': every plan spans horizon_knots knots (past the problem's end the goal and "
+        "control references are held)",
+    ),
+    "horizon_knots": F(
+        "int",
+        None,
+        optional=True,
+        low=2,
+        high=2001,
+        doc="knots of each plan with a fixed horizon (default and at most problem.knots)",
+    ),
+    "min_horizon_knots": F(
+        "int",
+        2,
+        low=2,
+        high=2001,
+        doc="shrinking horizon: the plans never have fewer knots (near the problem's end they "
+        "reach past it, the goal held there); 2: a plain shrinking horizon",
+    ),
+    "replan": F(
+        "str",
+        "tolerance",
+        choices=MPC_REPLANS,
+        doc="'tolerance': each replan runs to the stop tests, at most outer_iterations; "
+        "'budget': each replan runs exactly outer_iterations outer iterations (status "
+        "converged only if the stop tests passed on the way)",
+    ),
+    "outer_iterations": F(
+        "int", 50, low=1, high=100000, doc="ADMM outer iterations of a warm replan: cap or budget"
+    ),
+    "warm_start": F(
+        "bool",
+        True,
+        doc="replans start from the previous plan and its multipliers and penalties, "
+        "shifted by the period (false: every replan starts cold, as the first one does)",
+    ),
+    "warm_penalty_scale": F(
+        "float",
+        0.1,
+        **POS,
+        high=1.0,
+        doc="a warm replan starts from the previous plan's penalties times this (at least "
+        "solver.penalty_initial) and grows them by solver.penalty_scaling per outer iteration",
+    ),
+    "goal_tolerance": F(
+        "float", 0.05, **POS, doc="m: the loop stops when the flown load is this close to its goal"
+    ),
+    "plant": F(
+        "str",
+        "rigid",
+        choices=PLANTS,
+        doc="'rigid': rigid cables that only pull, their tensions from the motion (the agents "
+        "fly their actuation only); 'model': the planner's own model, every planned control "
+        "applied, cable inputs included",
+    ),
+    "plant_integrator": F("str", "rk4", choices=INTEGRATORS, doc="the plant's integrator"),
+    "substeps": F("int", 10, low=1, high=1000, doc="plant steps per knot interval"),
+    "cable_stabilization": F(
+        "float", 20.0, **POS, doc="1/s: the rigid plant's correction rate of the cable lengths"
+    ),
+    "wind": F("vector", None, optional=True, doc="N: mean wind force on every body (dim)"),
+    "gust_std": F("float", 0.0, **NONNEG, doc="N: standard deviation of the gusts"),
+    "gust_time_constant": F(
+        "float", 2.0, **POS, doc="s: correlation time of the gusts (Ornstein-Uhlenbeck)"
+    ),
+    "load_mass_error": F(
+        "float", 0.0, low=-0.9, high=10.0, doc="the flown load weighs (1 + e)·load.mass"
+    ),
+    "cable_length_error": F(
+        "float", 0.0, low=-1.0, high=10.0, doc="m added to every flown cable's length"
+    ),
+    "position_noise": F("float", 0.0, **NONNEG, doc="m: std of the measured positions"),
+    "velocity_noise": F("float", 0.0, **NONNEG, doc="m/s: std of the measured velocities"),
+    "seed": F("int", 0, low=0, high=2**63 - 1, doc="seed of the gusts and the noise"),
+}
 BATCH_RANGES = (
     "radius",
     "height",
@@ -388,6 +489,7 @@ class Config:
     obstacles: MappingProxyType
     waypoint: MappingProxyType
     batch: MappingProxyType
+    mpc: MappingProxyType
     overlays: tuple[str, ...] = ()
 
     @property
@@ -696,6 +798,33 @@ def _check_consistency(source, c):
             "formation.cable_length",
             f"must be one number or {b} (num_agents), got {len(v)}",
         )
+    m, N = c["mpc"], c["problem"]["knots"]
+    if m["min_horizon_knots"] > N:
+        _fail(
+            source,
+            "mpc.min_horizon_knots",
+            f"must be at most problem.knots = {N}, got {m['min_horizon_knots']}",
+        )
+    if m["horizon_knots"] is not None and m["horizon_knots"] > N:
+        _fail(
+            source,
+            "mpc.horizon_knots",
+            f"must be at most problem.knots = {N} (a plan cannot be longer than the problem), "
+            f"got {m['horizon_knots']}",
+        )
+    if m["period"] is not None:
+        dt = c["problem"]["horizon"] / (N - 1)
+        knots = m["period"] / dt
+        if abs(knots - round(knots)) > 1e-9 * max(1.0, knots) or round(knots) < 1:
+            _fail(
+                source,
+                "mpc.period",
+                f"must be a whole number of knot intervals of {dt:g} s, got {m['period']:g}",
+            )
+        if round(knots) > N - 1:
+            _fail(source, "mpc.period", f"must be at most problem.horizon, got {m['period']:g}")
+    if m["wind"] is not None and len(m["wind"]) != c["problem"]["dim"]:
+        _fail(source, "mpc.wind", f"must have {c['problem']['dim']} entries, got {len(m['wind'])}")
     k = c["solver"]["agent_devices"]
     if b % k:
         _fail(

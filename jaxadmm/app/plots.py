@@ -85,6 +85,41 @@ def trajectories_figure(solution, path, write=None):
     _save(fig, path, write)
 
 
+def closed_loop_figure(closed, path, write=None):
+    """A closed-loop run: the load's flown path beside the first plan's and the open-loop
+    flight's (side view, x-z or x-height), and per replan the solve time, outer iterations
+    and the prediction error."""
+    d = closed.load_states.shape[1] // 2
+    j = d - 1
+    fig, axes = plt.subplots(2, 1, figsize=(7, 6.4), constrained_layout=True)
+    ax = axes[0]
+    first = closed.plans_load[0]
+    first = first[np.isfinite(first[:, 0])]
+    ax.plot(first[:, 0], first[:, j], "--", color="0.5", label="first plan")
+    ax.plot(closed.open_loop_load[:, 0], closed.open_loop_load[:, j], ":", label="open loop")
+    ax.plot(closed.load_states[:, 0], closed.load_states[:, j], "k-o", ms=3, label="closed loop")
+    goal = closed.goal()
+    ax.plot(goal[0], goal[j], "r*", ms=11, label="goal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]" if d == 3 else "height [m]")
+    ax.set_title(f"load, side view ({closed.stop}; goal error {closed.goal_error():.3g} m)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    ax = axes[1]
+    steps = np.arange(len(closed.solve_time))
+    ax.semilogy(steps, closed.solve_time, "o-", label="solve time [s]")
+    ax.semilogy(steps, np.maximum(closed.prediction_error, 1e-12), "s-", label="prediction [m]")
+    ax.set_xlabel("replan")
+    ax.grid(alpha=0.3)
+    ax2 = ax.twinx()
+    ax2.plot(steps, closed.outer_iterations, "^-", color="C2", label="outer iterations")
+    ax2.set_ylabel("outer iterations")
+    lines = ax.get_legend_handles_labels()
+    lines2 = ax2.get_legend_handles_labels()
+    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=7, loc="best")
+    _save(fig, path, write)
+
+
 def violation_figure(solutions, path, title="max constraint violation", write=None):
     """max |c| per outer iteration, log scale, one curve per solution."""
     fig, ax = plt.subplots(figsize=(6, 3.5))

@@ -203,13 +203,16 @@ def terminal_coupling(team: Team, length, x_agent, x_load):
 
 
 def all_coupling(team: Team, data: TeamData, XL, UL, XA, UA):
-    """Stage (b, N-1, nc) and terminal (b, 1) coupling constraint values."""
+    """Stage (b, N-1, nc) and terminal (b, 1) coupling constraint values. The distance at the
+    initial knot is 0: the given initial states fix it, no control can change it (a measured
+    state off the cable length, in closed loop, would otherwise be a violation forever)."""
     idx = jnp.arange(team.num_agents)
 
     def agent(i, length, X, U):
         stage = jax.vmap(lambda x, u, xl, ul: stage_coupling(team, length, i, x, u, xl, ul))(
             X[:-1], U, XL[:-1], UL
         )
+        stage = stage.at[0, -1].set(0.0)
         return stage, terminal_coupling(team, length, X[-1], XL[-1])
 
     return jax.vmap(agent)(idx, data.cable_length, XA, UA)

@@ -1,4 +1,6 @@
-"""Reading and validating run directories (``result.npz`` + ``summary.json``) and batches.
+"""Reading and validating run directories (``result.npz`` + ``summary.json``), batches and
+closed loops (``closed_loop.npz`` + ``mpc_summary.json``: the flown trajectories, each
+replan's plan shown as an "iterate").
 
 The format (file names, arrays, summary fields) and the safe readers are those of
 `jaxadmm.app.results`; this module adds the checks the viewer needs before drawing, each
@@ -15,6 +17,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+import jaxadmm.app.mpc_results as mpc_fmt
 import jaxadmm.app.results as fmt
 from jaxadmm.app.results import (
     AGENT_KINDS,
@@ -33,6 +36,8 @@ __all__ = [
     "RunData",
     "ViewerInputError",
     "is_batch_dir",
+    "is_closed_loop_dir",
+    "load_closed_loop",
     "load_batch",
     "load_run",
     "load_runs",
@@ -255,6 +260,61 @@ def load_batch(batch_dir: str | Path) -> list[RunData]:
     return runs
 
 
+def is_closed_loop_dir(path: str | Path) -> bool:
+    """True when ``path`` holds ``closed_loop.npz`` (a `jaxadmm mpc` run)."""
+    return (Path(path) / mpc_fmt.CLOSED_LOOP_NPZ).is_file()
+
+
+def closed_loop_arrays(a: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A closed loop's arrays in a run's layout: the flown trajectories over its T+1 knots,
+    the replans' max violation and cost as the histories, and replan j as iterate j: the
+    flown states up to its knot t_j, its plan from there (its last state held past its end)."""
+    XL, XA = a["load_states"], a["agent_states"]
+    T1 = XL.shape[0]
+    its_l, its_a = [], []
+    for j, k0 in enumerate(a["step_knot"].astype(int)):
+        pl, pa = a["plans_load"][j], a["plans_agents"][j]
+        valid = int(np.sum(np.isfinite(pl[:, 0])))
+        n = min(valid, T1 - k0)
+        L, A = XL.copy(), XA.copy()
+        L[k0 : k0 + n], A[:, k0 : k0 + n] = pl[:n], pa[:, :n]
+        L[k0 + n :], A[:, k0 + n :] = pl[n - 1], pa[:, n - 1 : n]
+        its_l.append(L)
+        its_a.append(A)
+    return {
+        "t": a["times"],
+        "load_states": XL,
+        "load_controls": a["load_controls"],
+        "agent_states": XA,
+        "agent_controls": a["agent_controls"],
+        "violation_history": a["max_violation"],
+        "cost_history": a["cost"],
+        "iterate_load_states": np.stack(its_l),
+        "iterate_agent_states": np.stack(its_a),
+        "tensions": a["tensions"].T,
+    }
+
+
+def load_closed_loop(run_dir: str | Path) -> RunData:
+    """Read and check a `jaxadmm mpc` directory as a run (`closed_loop_arrays`)."""
+    run_dir = Path(run_dir)
+    npz_path, json_path = run_dir / mpc_fmt.CLOSED_LOOP_NPZ, run_dir / mpc_fmt.MPC_SUMMARY_JSON
+    raw = _read_npz(npz_path)
+    summary = _read_json(json_path)
+    _check_summary(summary, str(json_path))
+    needed = ("times", "load_states", "agent_states", "plans_load", "plans_agents", "step_knot")
+    missing = [k for k in needed if k not in raw]
+    if missing:
+        _fail(npz_path, f"missing closed-loop array(s) {', '.join(missing)}")
+    arrays = closed_loop_arrays(raw)
+    _check_arrays(arrays, summary, str(npz_path))
+    return _make_run(arrays, summary, str(run_dir))
+
+
 def load_runs(path: str | Path) -> list[RunData]:
-    """All problems of a run directory (one) or a batch directory (M)."""
-    return load_batch(path) if is_batch_dir(path) else [load_run(path)]
+    """All problems of a run directory (one), a batch directory (M) or a closed loop (one)."""
+    if is_batch_dir(path):
+        return load_batch(path)
+    if is_closed_loop_dir(path):
+        return [load_closed_loop(path)]
+    return [load_run(path)]
