@@ -277,14 +277,27 @@ def run_scenarios(config: Config, scenarios: int, steps: int | None = None, prog
         return _run(config, steps, progress, False, scenarios)
 
 
+_PROGRAMS: dict = {}  # the replan programs of this process, across runs (most recent last)
+_PROGRAMS_HELD = 64
+
+
+def _signature(args) -> tuple:
+    leaves, tree = jax.tree.flatten(args)
+    return str(tree), tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves)
+
+
 def _compiled(programs: dict, team, static, K, warm, args, S: int = 1):
     """The replan program for (K, warm), the previous plan's length and S scenarios (S > 1:
     vmapped over the states, plans and duals, the problem data shared), compiled on first use
-    through `cache.compiled` (the exported and XLA caches when on). -> (program, seconds
-    compiling now: 0 when held)."""
+    through `cache.compiled` (the exported and XLA caches when on) and held for later runs of
+    this process. -> (program, seconds compiling now: 0 when held)."""
     prev = None if args[4] is None else tuple(args[4].shape)
-    key = (K, warm, prev, S)
+    name = f"mpc.replan|{team!r}|{static!r}|K={K}|warm={warm}|prev={prev}|S={S}"
+    key = (name, _signature(args))
     if key in programs:
+        return programs[key], 0.0
+    if key in _PROGRAMS:
+        programs[key] = _PROGRAMS[key]
         return programs[key], 0.0
     fn = replan_function(team, static, K, warm)
     if S > 1:
@@ -292,9 +305,10 @@ def _compiled(programs: dict, team, static, K, warm, args, S: int = 1):
         fn = jax.vmap(
             fn, in_axes=(None, None, 0, 0, own, own, own, own, own, own, None, None, None)
         )
-    name = f"mpc.replan|{team!r}|{static!r}|K={K}|warm={warm}|prev={prev}|S={S}"
     c = cache.compiled(name, fn, args)
-    programs[key] = c
+    programs[key] = _PROGRAMS[key] = c
+    while len(_PROGRAMS) > _PROGRAMS_HELD:
+        _PROGRAMS.pop(next(iter(_PROGRAMS)))
     return c, c.trace_s + c.compile_s
 
 

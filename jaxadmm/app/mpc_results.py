@@ -18,9 +18,9 @@ from jaxadmm.app import results, verify
 from jaxadmm.app.build import cable_lengths as build_lengths
 from jaxadmm.core.status import Status
 
-CLOSED_LOOP_NPZ = "closed_loop.npz"
-SCENARIOS_NPZ = "scenarios.npz"
-MPC_SUMMARY_JSON = "mpc_summary.json"
+CLOSED_LOOP_NPZ = results.CLOSED_LOOP_NPZ
+SCENARIOS_NPZ = results.SCENARIOS_NPZ
+MPC_SUMMARY_JSON = results.MPC_SUMMARY_JSON
 MPC_FILES = (CLOSED_LOOP_NPZ, SCENARIOS_NPZ, MPC_SUMMARY_JSON)
 
 

@@ -29,6 +29,10 @@ from numpy.lib.npyio import NpzFile
 RESULT_NPZ = "result.npz"
 SUMMARY_JSON = "summary.json"
 RESULT_FILES = (RESULT_NPZ, SUMMARY_JSON)
+# a closed loop's files (`jaxadmm mpc`, written by `mpc_results`)
+CLOSED_LOOP_NPZ = "closed_loop.npz"
+SCENARIOS_NPZ = "scenarios.npz"
+MPC_SUMMARY_JSON = "mpc_summary.json"
 BATCH_NPZ = "batch.npz"
 BATCH_SUMMARY_JSON = "batch_summary.json"
 BATCH_FILES = (BATCH_NPZ, BATCH_SUMMARY_JSON)

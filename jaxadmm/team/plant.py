@@ -2,7 +2,7 @@
 closed-loop control (`jaxadmm.app.mpc`).
 
 Two plants, both integrating each body's continuous dynamics (`Body.derivative`) over a
-control period of `substeps` steps of `integrator`, the actuation held (zero-order hold),
+knot interval in `substeps` steps of `integrator`, the actuation held (zero-order hold),
 with an external force `wind` on every body (the load's: wind_L: (d,), the agents': (b, d)):
 
 - "rigid": the cables are rigid links of length ℓ_i that can only pull. The agents apply
@@ -40,8 +40,8 @@ SLACK = 1e-3  # a cable counts as taut from φ ≥ −SLACK·ℓ² on (about ℓ
 
 class PlantData(NamedTuple):
     """The flown team's numbers: load_params, agent_params (leading b): the bodies' physical
-    parameters (a mass error already applied); cable_length: (b,) m; dt: () the control
-    period in seconds; rate: () Baumgarte's ω in 1/s."""
+    parameters (a mass error already applied); cable_length: (b,) m; dt: () the knot
+    interval in seconds (one call of `fly`); rate: () Baumgarte's ω in 1/s."""
 
     load_params: object
     agent_params: object
@@ -146,7 +146,7 @@ def fly(
     integrator: str = "rk4",
     substeps: int = 10,
 ):
-    """One control period of the plant from (xl: (nxL,), xa: (b, nx)) under the controls
+    """One knot interval of the plant from (xl: (nxL,), xa: (b, nx)) under the controls
     ul: (nuL,), ua: (b, nu) and the winds wind_l: (d,), wind_a: (b, d) (held over the
     period). plant, integrator, substeps: static. -> xl, xa after pd.dt, and the cable
     tensions γ: (b,) at the start of the period (rigid; the planned ones for "model": the

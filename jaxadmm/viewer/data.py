@@ -17,7 +17,6 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-import jaxadmm.app.mpc_results as mpc_fmt
 import jaxadmm.app.results as fmt
 from jaxadmm.app.results import (
     AGENT_KINDS,
@@ -262,7 +261,7 @@ def load_batch(batch_dir: str | Path) -> list[RunData]:
 
 def is_closed_loop_dir(path: str | Path) -> bool:
     """True when ``path`` holds ``closed_loop.npz`` (a `jaxadmm mpc` run)."""
-    return (Path(path) / mpc_fmt.CLOSED_LOOP_NPZ).is_file()
+    return (Path(path) / fmt.CLOSED_LOOP_NPZ).is_file()
 
 
 def closed_loop_arrays(a: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -298,7 +297,7 @@ def closed_loop_arrays(a: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 def load_closed_loop(run_dir: str | Path) -> RunData:
     """Read and check a `jaxadmm mpc` directory as a run (`closed_loop_arrays`)."""
     run_dir = Path(run_dir)
-    npz_path, json_path = run_dir / mpc_fmt.CLOSED_LOOP_NPZ, run_dir / mpc_fmt.MPC_SUMMARY_JSON
+    npz_path, json_path = run_dir / fmt.CLOSED_LOOP_NPZ, run_dir / fmt.MPC_SUMMARY_JSON
     raw = _read_npz(npz_path)
     summary = _read_json(json_path)
     _check_summary(summary, str(json_path))
