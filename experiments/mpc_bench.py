@@ -23,7 +23,7 @@ import common
 import numpy as np
 
 import jaxadmm
-from jaxadmm.app import cache, mpc
+from jaxadmm.app import cache
 from jaxadmm.core.status import Status
 
 CASES = {
