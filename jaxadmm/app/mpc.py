@@ -246,6 +246,15 @@ def check(config: Config) -> None:
         )
 
 
+def _checked_steps(config: Config, steps: int | None) -> int:
+    """`check`, then the steps to fly (steps, or `default_steps`); ConfigError below 1."""
+    check(config)
+    steps = default_steps(config) if steps is None else steps
+    if steps < 1:
+        raise ConfigError(f"{config.source}: mpc.steps: must be at least 1, got {steps}")
+    return steps
+
+
 def run(
     config: Config, steps: int | None = None, progress=None, cold_reference: bool = False
 ) -> ClosedLoop:
@@ -253,10 +262,7 @@ def run(
     None or fn(step, dict of the step's knot, status, solve_time, outer) after every step.
     cold_reference: also solve every warm replan's problem cold (from the config's guess and
     presolve, from the same measured state; not flown), for the cold_* fields."""
-    check(config)
-    steps = default_steps(config) if steps is None else steps
-    if steps < 1:
-        raise ConfigError(f"{config.source}: mpc.steps: must be at least 1, got {steps}")
+    steps = _checked_steps(config, steps)
     with build.precision(config):
         return _run(config, steps, progress, cold_reference, 1)[0]
 
@@ -267,12 +273,9 @@ def run_scenarios(config: Config, scenarios: int, steps: int | None = None, prog
     period one vmapped plant call. -> list of ClosedLoop (their solve_time: the vmapped
     call's, shared). A scenario at its goal flies on until every one is (or the loop ends);
     its stop is then "goal"."""
-    check(config)
     if scenarios < 1:
         raise ConfigError(f"{config.source}: scenarios: must be at least 1, got {scenarios}")
-    steps = default_steps(config) if steps is None else steps
-    if steps < 1:
-        raise ConfigError(f"{config.source}: mpc.steps: must be at least 1, got {steps}")
+    steps = _checked_steps(config, steps)
     with build.precision(config):
         return _run(config, steps, progress, False, scenarios)
 

@@ -98,19 +98,26 @@ def _body_field(body, params, u_act, force):
     return lambda z: body.derivative(params, z, u_act, force)
 
 
+def _rigid_pull(team: tm.Team, pd: PlantData, xl, xa, ua_act, wind_l, wind_a):
+    """The rigid cables' pulls on the load at (xl, xa): (b, d) γ_i e_i (the agents get −γ_i
+    e_i), and the tensions γ: (b,), given the actuation ua_act: (b, n_act) and the winds."""
+    load, agent, d = team.load, team.agent, team.dim
+    vl, va = load.velocity_start, agent.velocity_start
+    no_act = jnp.zeros((load.n_act,), xl.dtype)
+    fl0 = load.derivative(pd.load_params, xl, no_act, wind_l)
+    fa0 = jax.vmap(agent.derivative)(pd.agent_params, xa, ua_act, wind_a)
+    gamma, E = _tensions(team, pd, xl, xa, fl0[vl : vl + d], fa0[:, va : va + d])
+    return gamma[:, None] * E, gamma
+
+
 def rigid_field(team: tm.Team, pd: PlantData, ua_act, wind_l, wind_a):
     """The rigid plant's vector field (xl, xa) -> (ẋl, ẋa) at the actuation ua_act: (b, n_act)
     and winds wind_l: (d,), wind_a: (b, d)."""
     load, agent = team.load, team.agent
-    d = team.dim
-    vl, va = load.velocity_start, agent.velocity_start
     no_act = jnp.zeros((load.n_act,), wind_l.dtype)
 
     def field(xl, xa):
-        fl0 = load.derivative(pd.load_params, xl, no_act, wind_l)
-        fa0 = jax.vmap(agent.derivative)(pd.agent_params, xa, ua_act, wind_a)
-        gamma, E = _tensions(team, pd, xl, xa, fl0[vl : vl + d], fa0[:, va : va + d])
-        pull = gamma[:, None] * E  # on the load, along each cable towards its agent
+        pull, _ = _rigid_pull(team, pd, xl, xa, ua_act, wind_l, wind_a)
         fl = load.derivative(pd.load_params, xl, no_act, wind_l + jnp.sum(pull, axis=0))
         fa = jax.vmap(agent.derivative)(pd.agent_params, xa, ua_act, wind_a - pull)
         return fl, fa
@@ -165,10 +172,7 @@ def fly(
             xl, xa = _pair_step(integrator, field, mask, *z, h)
             return load.normalize(xl), jax.vmap(agent.normalize)(xa)
 
-        d, vl, va = team.dim, load.velocity_start, agent.velocity_start
-        fl0 = load.derivative(pd.load_params, xl, jnp.zeros((0,), xl.dtype), wind_l)
-        fa0 = jax.vmap(agent.derivative)(pd.agent_params, xa, ua[:, : agent.n_act], wind_a)
-        gamma, _ = _tensions(team, pd, xl, xa, fl0[vl : vl + d], fa0[:, va : va + d])
+        _, gamma = _rigid_pull(team, pd, xl, xa, ua[:, : agent.n_act], wind_l, wind_a)
         xl, xa = jax.lax.fori_loop(0, substeps, sub, (xl, xa))
         return xl, xa, gamma
 
