@@ -4,7 +4,8 @@ the agents' named slices."""
 import jax
 import jax.numpy as jnp
 import numpy as np
-from conftest import r19
+import pytest
+from conftest import CONFIGS, r19
 
 from jaxadmm.app import build
 from jaxadmm.team import duals
@@ -68,3 +69,40 @@ def test_team_constraint_values_have_the_documented_shapes():
     assert c.eq.stage.shape[:2] == (b, n - 1) and c.eq.terminal.shape == (b, 1)
     assert c.eq.goal_agents.shape[0] == b and c.eq.copies.shape == (b, n - 1, 0)
     assert c.ineq.agents.shape[:2] == (b, n - 1) and c.ineq.load.shape[0] == n - 1
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("r19_3quad", []),  # the force model with the cables along: alignment and pull rows
+        ("r19_3quad", ["problem.cable_model=tension"]),
+        ("ral20_doorway", []),  # the bodies' limits and obstacles
+    ],
+    ids=["force-along", "tension", "limits"],
+)
+def test_joint_rows_match_the_joint_problems_own_constraints(name, overrides):
+    """`joint.joint_rows` of the team's constraint values (the Duals layout ADMM keeps) equals
+    the joint problem's own constraints at the same trajectories, row for row; only the
+    initial knot's distance rows differ (the team layer counts them as met)."""
+    import jaxadmm
+    from jaxadmm.core import constraints as cons
+    from jaxadmm.core import ilqr
+    from jaxadmm.team import joint
+
+    config = jaxadmm.load_config(CONFIGS / f"{name}.toml", overrides)
+    with build.precision(config):
+        team, data, guess = build.from_config(config)
+        prob = joint.JointProblem(team)
+        V = prob.pack_trajectory(guess.UL, guess.UA)
+        Z = ilqr.rollout(prob, data, prob.pack(data.x0_load, data.x0_agents), V)
+        XL, XA = prob.unpack_trajectory(Z, team.load.nx)
+        expected = cons.evaluate(prob, data, Z, V)
+        values = duals.constraint_values(team, data, XL, guess.UL, XA, guess.UA)
+        got = joint.joint_rows(team, values)
+    nc = values.eq.stage.shape[-1]
+    distance_at_start = np.arange(team.num_agents) * nc + nc - 1
+    expected = expected._replace(eq=expected.eq.at[0, distance_at_start].set(0.0))
+    assert [a.shape for a in got] == [a.shape for a in expected]
+    assert all(a.size for a in (got.eq, got.ineq, got.eq_N))
+    for g, e in zip(got, expected):
+        np.testing.assert_allclose(g, e, rtol=1e-12, atol=1e-12)

@@ -191,3 +191,18 @@ def test_mpc_bench_quick():
     assert defaults["cold_outer"] > defaults["warm_outer"]
     assert cold["warm_outer"] > defaults["warm_outer"]
     assert all(r["replans"] == 3 and r["warm_ms"] > 0 for r in rows)
+
+
+def test_handover_quick(tmp_path):
+    import handover
+
+    out = tmp_path / "handover.md"
+    rows = handover.main(["--quick", "--out", str(out)])
+    assert [r["variant"] for r in rows] == ["cold", "ADMM multipliers"]
+    cold, warm = rows
+    assert cold["converged"] and cold["K"] == 0
+    assert warm["K"] == 5 and warm["admm_status"] == "iteration cap"
+    # both end at a converged joint plan of R19 B: the gap is to the lower of the two
+    assert warm["converged"] and warm["violation"] <= 1e-6
+    assert min(cold["gap"], warm["gap"]) == 0.0
+    assert "Command: `python experiments/handover.py --quick`" in out.read_text()

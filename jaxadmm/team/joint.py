@@ -15,8 +15,10 @@ import jax
 import jax.numpy as jnp
 
 from jaxadmm.core import auglag, integrators
+from jaxadmm.core import constraints as cons
 from jaxadmm.team import environment as envm
 from jaxadmm.team import model as tm
+from jaxadmm.team.duals import Duals
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,6 +148,35 @@ class JointProblem:
         return jnp.concatenate([envm.load_terminal(lim, env, t.load, xl), ha.reshape(-1)])
 
 
+def joint_rows(team: tm.Team, d: Duals) -> cons.ConstraintValues:
+    """The team's rows in the `Duals` layout (values, multipliers or penalties) in the joint
+    problem's layout, knot by knot as `JointProblem` stacks them:
+
+        eq: (N-1, b·nc + b·na)       [coupling of agent 1..b; alignment of agent 1..b]
+        ineq: (N-1, nl + b·nh + b·p) [load limits; agent limits of 1..b; pull of 1..b]
+                                     (limits only when the team has any)
+        eq_N: (b + g + b·ga)         [terminal distances; load goal (g = nxL, or 0
+                                     without one); agent goals (ga = nx, or 0)]
+        ineq_N: (nlN + b·nhN)        [load limits; agent limits] (empty without limits)
+
+    The position copies of the tension model (`copies.py`) have no joint rows and are left
+    out."""
+    e, h = d.eq, d.ineq
+    K = e.stage.shape[1]
+    knots = lambda a: jnp.transpose(a, (1, 0, 2)).reshape(K, -1)  # (b, K, w) -> (K, b·w)
+    eq = [knots(e.stage)] + ([knots(e.align)] if team.along else [])
+    if team.limits.any:
+        ineq = [h.load, knots(h.agents), knots(h.pull)]
+        ineq_N = jnp.concatenate([h.load_N, h.agents_N.reshape(-1)])
+    else:
+        ineq = [knots(h.pull)]
+        ineq_N = jnp.zeros((0,), e.stage.dtype)
+    eq_N = jnp.concatenate([e.terminal.reshape(-1), e.goal_load, e.goal_agents.reshape(-1)])
+    return cons.ConstraintValues(
+        jnp.concatenate(eq, axis=1), jnp.concatenate(ineq, axis=1), eq_N, ineq_N
+    )
+
+
 @functools.partial(
     jax.jit, static_argnames=("team", "max_outer_iterations", "inner_max_iterations")
 )
@@ -157,15 +188,21 @@ def solve(
     settings: auglag.Settings = auglag.Settings(),
     max_outer_iterations: int = 30,
     inner_max_iterations: int = 100,
+    lam0: Duals | None = None,
 ):
-    """Joint AL-iLQR from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu).
+    """Joint AL-iLQR from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu) and the
+    multipliers lam0 (a `Duals`, for example an ADMM solve's, mapped by `joint_rows`; None:
+    zero).
 
     -> (auglag.Solution on the stacked system, XL, UL, XA, UA unpacked).
     """
     prob = JointProblem(team)
     z0 = prob.pack(data.x0_load, data.x0_agents)
     V0 = prob.pack_trajectory(UL0, UA0)
-    sol = auglag.solve(prob, data, z0, V0, settings, max_outer_iterations, inner_max_iterations)
+    lam = None if lam0 is None else joint_rows(team, lam0)
+    sol = auglag.solve(
+        prob, data, z0, V0, settings, max_outer_iterations, inner_max_iterations, lam
+    )
     XL, XA = prob.unpack_trajectory(sol.X, team.load.nx)
     UL, UA = prob.unpack_trajectory(sol.U, team.load.nu)
     return sol, XL, UL, XA, UA
