@@ -119,8 +119,8 @@ def run_problem(label, config, variants, log=print) -> list[dict]:
             static = dict(solver.admm_static(config, "admm"), max_outer_iterations=K)
             args = (data, guess.UL, guess.UA, aset)
             program = admm.solve.lower(team, *args, **static).compile()
-            jax.block_until_ready(program(*args))  # a first call, untimed
-            admm_runs[K] = _timed(program, *args)
+            sol, _, t_admm = common.first_and_median(program, args, 1)  # a first call, untimed
+            admm_runs[K] = sol, t_admm
         sol, t_admm = admm_runs[K]
         if zero is None:
             zero = jax.tree.map(np.zeros_like, sol.lam)
