@@ -27,6 +27,33 @@ import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+
+def _shared_compilation_cache() -> None:
+    """One JAX persistent compilation cache for the test session, shared by the pytest-xdist
+    workers: a program whose HLO another test (in any worker) compiled already is loaded, not
+    compiled again. It skips XLA's compilation only; tracing, and every result, are unchanged.
+
+    JAXADMM_TEST_XLA_CACHE=DIR keeps the cache in DIR (across sessions too), =off turns it
+    off; unset, the first process (the controller) makes a temporary directory, which its
+    workers inherit through the environment, and removes it at exit."""
+    path = os.environ.get("JAXADMM_TEST_XLA_CACHE", "")
+    if path == "off":
+        return
+    if not path:
+        import atexit
+        import shutil
+        import tempfile
+
+        path = tempfile.mkdtemp(prefix="jaxadmm-test-xla-")
+        os.environ["JAXADMM_TEST_XLA_CACHE"] = path  # inherited by the workers
+        atexit.register(shutil.rmtree, path, ignore_errors=True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+_shared_compilation_cache()
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 OVERLAYS = CONFIGS / "overlays"

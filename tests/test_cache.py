@@ -120,3 +120,15 @@ def test_cli_second_run_uses_the_cache_and_writes_the_same_result(tmp_path):
     assert sa["cost"] == sb["cost"] and sa["status"] == sb["status"]
     assert sa["optimality"] == {**sb["optimality"], "compile_s": sa["optimality"]["compile_s"]}
     assert len(entries(tmp_path / "cache")) == 2  # found, not stored again
+
+
+def test_the_test_session_shares_one_compilation_cache():
+    """tests/conftest.py points every process of the session (the pytest-xdist controller and
+    its workers) at one persistent compilation cache: the directory in the environment the
+    workers inherit."""
+    path = os.environ.get("JAXADMM_TEST_XLA_CACHE")
+    if path == "off":
+        assert jax.config.jax_compilation_cache_dir in (None, "")
+    else:
+        assert path and jax.config.jax_compilation_cache_dir == path
+        assert os.path.isdir(path)
