@@ -3,20 +3,23 @@ configs/overlays/bench_formations.toml: radius 0.7-1.2 m, height 1.0-1.6 m, load
 away in any horizontal direction): jaxadmm ADMM one problem at a time and batched, the jaxadmm
 joint solve one at a time, and CasADi + Ipopt on the same joint transcription
 (`pip install ".[bench]"`; skipped without casadi). Problems per second (compiled calls only,
-compile apart), success, and the cost gap to Ipopt on the problems both solved; every batch
-size also in float32 (`problem.dtype`), with its agreement with float64 on the same problems.
-The ADMM settings are the defaults.
+compile apart), success, the cost gap to Ipopt on the problems both solved and the peak
+resident memory of each row; every batch size also in float32 (`problem.dtype`), with its
+agreement with float64 on the same problems. Ipopt also runs in K worker processes (the fair
+baseline on K cores; `--processes`, default 2). The ADMM settings are the defaults.
 
-    python experiments/bench.py                 # loop 32 problems, batches 1 16 256 1024
+    python experiments/bench.py                 # loop 32 problems, batches 1 16 256 1024 4096
                                                 # (chunks of 64 lanes and the threaded loop;
                                                 # 256 also with lane refill; from 16 on also
                                                 # chunks in 2 processes, `--processes 2`)
     python experiments/bench.py --loop 64 --sizes 1 16 256
     python experiments/bench.py --quick                 # 2 problems, batch of 2, 20 ADMM
-                                                        # outer iterations, a short L-BFGS
+                                                        # outer iterations, a short L-BFGS,
+                                                        # Ipopt in 2 processes
                                                         # (tests: the mechanics of every row;
-                                                        # no process rows: tests/test_batch.py
-                                                        # checks 2 processes against 1)
+                                                        # no jaxadmm process rows:
+                                                        # tests/test_batch.py checks 2
+                                                        # processes against 1)
 
 The optax row is the first batched solver a JAX user would write for the joint problem
 (`baselines/lbfgs_shooting.py`: single shooting, an augmented-Lagrangian outer loop, L-BFGS
@@ -27,7 +30,9 @@ objective); "success" for it is feasibility alone (it has no stationarity test).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
+import multiprocessing
 import os
 import pathlib
 import subprocess
@@ -76,6 +81,24 @@ def joint_loop(configs):
     return out, t_compile
 
 
+def ipopt_kwargs(config) -> dict:
+    """`baselines.ipopt_joint.solve_joint`'s arguments for the formation of `config`."""
+    fm, ag = config.formation, config.agent
+    return dict(
+        experiment="C",
+        radius=fm["radius"],
+        height=fm["height"],
+        azimuth_offset=fm["azimuth_offset"],
+        load_start=fm["load_start"],
+        load_goal=fm["load_goal"],
+        agent_mass=ag["mass"],
+        load_mass=config.load["mass"],
+        cable_length=fm["cable_length"],
+        init="straight_line",
+        cable_direction=config.problem["cable_direction"],
+    )
+
+
 def ipopt_loop(configs):
     """CasADi + Ipopt on each problem (its NLP built once). -> rows, or None without casadi."""
     try:
@@ -84,22 +107,49 @@ def ipopt_loop(configs):
         return None
     out = []
     for c in configs:
-        fm, ag = c.formation, c.agent
-        res = ipopt_joint.solve_joint(
-            "C",
-            radius=fm["radius"],
-            height=fm["height"],
-            azimuth_offset=fm["azimuth_offset"],
-            load_start=fm["load_start"],
-            load_goal=fm["load_goal"],
-            agent_mass=ag["mass"],
-            load_mass=c.load["mass"],
-            cable_length=fm["cable_length"],
-            init="straight_line",
-            cable_direction=c.problem["cable_direction"],
-        )
+        res = ipopt_joint.solve_joint(**ipopt_kwargs(c))
         out.append(dict(time_s=res["solve_time_s"], converged=res["success"], cost=res["cost"]))
     return out
+
+
+def _ipopt_one(kwargs) -> dict:
+    """One Ipopt solve in a worker process; with the worker's peak RSS and pid."""
+    from baselines import ipopt_joint
+
+    res = ipopt_joint.solve_joint(**kwargs)
+    return dict(
+        converged=res["success"], cost=res["cost"], rss_mb=common.peak_rss_mb(), pid=os.getpid()
+    )
+
+
+def _ipopt_worker_start(first, barrier):
+    """A worker's start: build the NLP and solve `first` once (untimed), then wait for all."""
+    _ipopt_one(first)
+    barrier.wait()
+
+
+def ipopt_processes(configs, processes):
+    """CasADi + Ipopt on the problems spread over `processes` worker processes (each builds
+    its NLP and solves the first problem once before the clock starts), the fair baseline on
+    that many cores. -> (rows with the wall time shared equally, the workers' summed peak RSS
+    in MB), or None without casadi."""
+    if importlib.util.find_spec("casadi") is None:
+        return None
+    ctx = multiprocessing.get_context("spawn")
+    barrier = ctx.Barrier(processes + 1)
+    jobs = [ipopt_kwargs(c) for c in configs]
+    with ctx.Pool(processes, _ipopt_worker_start, (jobs[0], barrier)) as pool:
+        barrier.wait()
+        t0 = time.perf_counter()
+        results = pool.map(_ipopt_one, jobs, chunksize=1)
+        wall = time.perf_counter() - t0
+    rss = {}
+    for r in results:
+        rss[r["pid"]] = max(rss.get(r["pid"], 0.0), r["rss_mb"])
+    rows = [
+        dict(time_s=wall / len(jobs), converged=r["converged"], cost=r["cost"]) for r in results
+    ]
+    return rows, sum(rss.values())
 
 
 def processes_batch(m, seed, processes):
@@ -176,7 +226,15 @@ def precision_agreement(r64, r32):
     )
 
 
-def summarise(name, rows, reference=None, compile_s=0.0, extra=None):
+def with_peak_rss(fn, *args, **kwargs):
+    """fn(*args, **kwargs) -> (its result, this process's peak RSS in MB during the call: the
+    memory a process doing that call alone would need, plus what this one already held)."""
+    common.reset_peak_rss()
+    out = fn(*args, **kwargs)
+    return out, common.peak_rss_mb()
+
+
+def summarise(name, rows, reference=None, compile_s=0.0, rss_mb=None, extra=None):
     t = np.array([r["time_s"] for r in rows])
     ok = np.array([r["converged"] for r in rows])
     gap = float("nan")  # median relative cost gap over the problems both solved (zip: the first)
@@ -195,6 +253,7 @@ def summarise(name, rows, reference=None, compile_s=0.0, extra=None):
         success=float(ok.mean()),
         median_cost_gap=gap,
         compile_s=compile_s,
+        peak_rss_mb=rss_mb,
         **(extra or {}),
     )
 
@@ -202,7 +261,7 @@ def summarise(name, rows, reference=None, compile_s=0.0, extra=None):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--loop", type=int, default=32, help="problems solved one at a time")
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 256, 1024])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 256, 1024, 4096])
     ap.add_argument(
         "--refill-size",
         type=int,
@@ -211,7 +270,10 @@ def main(argv=None):
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
-        "--processes", type=int, default=2, help="the processes of the multi-process rows"
+        "--processes",
+        type=int,
+        default=2,
+        help="the processes of the multi-process rows (jaxadmm and Ipopt)",
     )
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", help="write the rows to this file")
@@ -225,14 +287,18 @@ def main(argv=None):
     configs = batch.problem_configs(config, batch.sample_formations(config, M, args.seed))
     loop_cfgs = configs[: args.loop]
 
-    ipopt = ipopt_loop(loop_cfgs)
-    admm_rows, admm_compile = common.loop_solves(loop_cfgs)
-    joint_rows, joint_compile = joint_loop(loop_cfgs)
+    ipopt, ipopt_rss = with_peak_rss(ipopt_loop, loop_cfgs)
+    ipopt_k = ipopt_processes(loop_cfgs, args.processes) if ipopt is not None else None
+    (admm_rows, admm_compile), admm_rss = with_peak_rss(common.loop_solves, loop_cfgs)
+    (joint_rows, joint_compile), joint_rss = with_peak_rss(joint_loop, loop_cfgs)
     rows = []
     if ipopt is not None:
-        rows.append(summarise("casadi+ipopt (loop)", ipopt))
-    rows.append(summarise("jaxadmm joint (loop)", joint_rows, ipopt, joint_compile))
-    rows.append(summarise("jaxadmm admm (loop)", admm_rows, ipopt, admm_compile))
+        rows.append(summarise("casadi+ipopt (loop)", ipopt, rss_mb=ipopt_rss))
+    if ipopt_k is not None:
+        name = f"casadi+ipopt ({args.processes} processes)"
+        rows.append(summarise(name, ipopt_k[0], ipopt, rss_mb=ipopt_k[1]))
+    rows.append(summarise("jaxadmm joint (loop)", joint_rows, ipopt, joint_compile, joint_rss))
+    rows.append(summarise("jaxadmm admm (loop)", admm_rows, ipopt, admm_compile, admm_rss))
     base_pps = rows[0]["problems_per_s"]
     for m in args.sizes:
         # the default 64 lanes; one batch size also with the refill scheduler; the loop
@@ -242,7 +308,9 @@ def main(argv=None):
             if m == args.refill_size
             else ("chunks", "loop")
         ):
-            r = batch.solve_batch(config, m, seed=args.seed, progress=False, scheduler=scheduler)
+            r, rss = with_peak_rss(
+                batch.solve_batch, config, m, seed=args.seed, progress=False, scheduler=scheduler
+            )
             if scheduler == "chunks":
                 r64 = r
             brow = [
@@ -260,13 +328,18 @@ def main(argv=None):
                     brow,
                     ipopt,
                     r.compile_time_s,
+                    rss,
                     extra=dict(lane_utilisation=r.lane_utilisation),
                 )
             )
-        lrows, lcompile = lbfgs_batch(configs[:m], settings=QUICK_LBFGS if args.quick else LBFGS)
-        rows.append(summarise(f"optax L-BFGS shooting + AL (batch {m})", lrows, ipopt, lcompile))
+        lbfgs = QUICK_LBFGS if args.quick else LBFGS
+        (lrows, lcompile), rss = with_peak_rss(lbfgs_batch, configs[:m], settings=lbfgs)
+        name = f"optax L-BFGS shooting + AL (batch {m})"
+        rows.append(summarise(name, lrows, ipopt, lcompile, rss))
         # the chunks again in float32, against the float64 chunks on the same problems
-        r32 = batch.solve_batch(config32, m, seed=args.seed, progress=False, scheduler="chunks")
+        r32, rss = with_peak_rss(
+            batch.solve_batch, config32, m, seed=args.seed, progress=False, scheduler="chunks"
+        )
         rows.append(
             summarise(
                 f"jaxadmm admm (batch {m}, chunks, float32)",
@@ -276,6 +349,7 @@ def main(argv=None):
                 ],
                 ipopt,
                 r32.compile_time_s,
+                rss,
                 extra=dict(lane_utilisation=r32.lane_utilisation, **precision_agreement(r64, r32)),
             )
         )
@@ -290,15 +364,22 @@ def main(argv=None):
                     extra=dict(lane_utilisation=busy),
                 )
             )
+    parallel_pps = ipopt_k and rows[1]["problems_per_s"]
     for r in rows:
         r["ratio_vs_first"] = r["problems_per_s"] / base_pps
+        r["ratio_vs_ipopt_processes"] = (
+            r["problems_per_s"] / parallel_pps if parallel_pps else float("nan")
+        )
     print(
         f"{M} formations (seed {args.seed}); loops over the first {args.loop}; ratio: "
-        f"problems/s over the first row's"
+        f"problems/s over the first row's; ratio K: over Ipopt's in {args.processes} processes; "
+        f"peak RSS: of the row's work in this process (K processes: their sum; '-': not "
+        f"measured)"
     )
     print(
-        f"{'method':<36} {'problems':>8} {'problems/s':>10} {'ratio':>6} {'success':>7} "
-        f"{'cost gap vs ipopt':>17} {'compile s':>9} {'lanes busy':>10}"
+        f"{'method':<36} {'problems':>8} {'problems/s':>10} {'ratio':>6} {'ratio K':>7} "
+        f"{'success':>7} {'cost gap vs ipopt':>17} {'compile s':>9} {'lanes busy':>10} "
+        f"{'peak RSS MB':>11}"
     )
     for r in rows:
         if "same_status_f64" in r:
@@ -308,12 +389,13 @@ def main(argv=None):
                 f"{r['max_violation_f32']:.1e}"
             )
     for r in rows:
-        busy = r.get("lane_utilisation")
+        busy, rss = r.get("lane_utilisation"), r["peak_rss_mb"]
         print(
             f"{r['method']:<36} {r['problems']:>8} {r['problems_per_s']:>10.2f} "
-            f"{r['ratio_vs_first']:>6.2f} {r['success']:>7.2f} "
-            f"{r['median_cost_gap']:>+17.2%} {r['compile_s']:>9.1f} "
-            f"{'' if busy is None else f'{busy:.0%}':>10}"
+            f"{r['ratio_vs_first']:>6.2f} {r['ratio_vs_ipopt_processes']:>7.2f} "
+            f"{r['success']:>7.2f} {r['median_cost_gap']:>+17.2%} {r['compile_s']:>9.1f} "
+            f"{'' if busy is None else f'{busy:.0%}':>10} "
+            f"{'-' if rss is None else f'{rss:.0f}':>11}"
         )
     common.dump_rows(args.json, rows)
     return rows

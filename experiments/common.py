@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import json
 import pathlib
+import re
+import resource
 import statistics
 import sys
 import time
@@ -144,6 +146,28 @@ def first_and_median(fn, args, repeats: int):
         out = jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
     return out, first_s, float(np.median(times))
+
+
+def reset_peak_rss() -> bool:
+    """Lower this process's peak resident set size (Linux's VmHWM) to its current size, so that
+    `peak_rss_mb` then reports the peak since this call (writes "5" to /proc/self/clear_refs).
+    -> False where that is not possible (`peak_rss_mb` then reports the lifetime peak)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set size in MB: since the last `reset_peak_rss` (Linux's
+    VmHWM), else over its lifetime (getrusage's ru_maxrss)."""
+    try:
+        with open("/proc/self/status") as f:
+            return int(re.search(r"VmHWM:\s+(\d+) kB", f.read()).group(1)) / 1024
+    except (OSError, AttributeError):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def loop_solves(configs, method="admm"):

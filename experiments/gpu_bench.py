@@ -25,7 +25,6 @@ Written to run where a GPU is lent; on this project's CPU machine only --quick i
 from __future__ import annotations
 
 import argparse
-import resource
 import time
 
 import common
@@ -65,7 +64,7 @@ def peak_memory_mb() -> float:
     stats = jax.devices()[0].memory_stats() or {}
     if "peak_bytes_in_use" in stats:
         return stats["peak_bytes_in_use"] / 2**20
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return common.peak_rss_mb()
 
 
 def row(name, problem, dtype, m, solve_s, compile_s, converged, costs, reference=None):

@@ -147,7 +147,8 @@ def test_bench_quick():
     rows = bench.main(["--quick"])
     methods = [r["method"] for r in rows]
     by = dict(zip(methods, rows))
-    tail = [m for m in methods if m != "casadi+ipopt (loop)"]
+    ipopt_rows = ["casadi+ipopt (loop)", "casadi+ipopt (2 processes)"]
+    tail = [m for m in methods if m not in ipopt_rows]
     assert tail[:5] == [
         "jaxadmm joint (loop)",
         "jaxadmm admm (loop)",
@@ -161,6 +162,7 @@ def test_bench_quick():
         "jaxadmm admm (batch 2, chunks, float32)",
     ]
     assert all(r["problems_per_s"] > 0 for r in rows)
+    assert all(r["peak_rss_mb"] > 0 for r in rows)  # each row's own peak (no process rows)
     assert 0 < by["jaxadmm admm (batch 2, refill)"]["lane_utilisation"] <= 1
     assert 0 < by["jaxadmm admm (batch 2, resident)"]["lane_utilisation"] <= 1
     assert by[tail[5]]["lane_utilisation"] == 1
@@ -172,3 +174,9 @@ def test_bench_quick():
         assert methods[0] == "casadi+ipopt (loop)"
     if methods[0] == "casadi+ipopt (loop)":  # the joint solve reaches Ipopt's cost or better
         assert joint["median_cost_gap"] < 0.05
+        # Ipopt in 2 worker processes solves the same problems to the same optima
+        assert methods[1] == "casadi+ipopt (2 processes)"
+        parallel = by["casadi+ipopt (2 processes)"]
+        assert parallel["success"] == by["casadi+ipopt (loop)"]["success"]
+        assert abs(parallel["median_cost_gap"]) < 1e-6
+        assert parallel["ratio_vs_ipopt_processes"] == 1.0
