@@ -70,10 +70,56 @@ def test_rows_vanish_when_free_and_hold_on_a_pulling_cable():
 
 
 def test_rounds_carry_the_rows():
-    """The rounds variant keeps the direction rows in both of its solves: its plan pulls
-    along every cable, whatever its cost (the rounds are Gauss-Seidel on rigidly pinned
-    bodies, far from the optimum here)."""
+    """The rounds variant keeps the direction rows in both of its solves: the load's problem
+    (the agents fixed) carries the alignment rows as equalities and the pull rows as
+    inequalities toward the fixed agents, each agent's problem (the load fixed) its cable along
+    the load's force on it, all equal to `model.direction_rows` at a random point. The rounds'
+    plans are not judged by flyability here: two rounds on this team end with every subproblem
+    at its iteration cap, and such a plan's cables depend on rounding (a realizable plan under
+    one JAX version, a 90 N push under another); its status must say so."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxadmm.app import build
+    from jaxadmm.team import rounds
+
     config = jaxadmm.load_config(DI3, ["problem.knots=5", "solver.max_rounds=2"])
+    with build.precision(config):
+        team, data, _ = build.from_config(config)
+        assert team.along and team.pull_dim == 1
+        b, dim, k = team.num_agents, team.dim, 2
+        rng = np.random.default_rng(0)
+        N = data.load.cost.x_ref.shape[0]
+        P = jnp.asarray(rng.normal(size=(b, N, dim)) + np.array([0.0, 0.0, 1.0]))
+        x = jnp.asarray(rng.normal(size=team.load.nx) * 0.1)
+        u = jnp.asarray(rng.normal(size=team.load.nu))
+        least = tm.tension_min(data.env)
+        align, pull = jax.vmap(lambda i, p: tm.direction_rows(team, i, p, x, u, least))(
+            jnp.arange(b), P[:, k]
+        )
+        load = rounds.LoadRound(team)
+        ld = rounds.LoadRoundData(data.load, data.cable_length, P, data.env)
+        eq, ineq = load.stage_eq(ld, k, x, u), load.stage_ineq(ld, k, x, u)
+        assert eq.shape == (b + align.size,) and align.size == b * team.align_dim
+        np.testing.assert_allclose(eq[b:], align.reshape(-1), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(ineq[-b:], pull.reshape(-1), rtol=1e-12, atol=1e-12)
+
+        # agent 1 with the load's state x and a cable force f on it: its rows end with f × e
+        i = 1
+        cable = jnp.asarray(rng.normal(size=(N - 1, dim)))
+        XL = jnp.broadcast_to(x, (N, team.load.nx))
+        xa = jnp.asarray(rng.normal(size=team.agent.nx)).at[:dim].set(P[i, k])
+        body = jax.tree.map(lambda a: a[i], data.agents)
+        ad = rounds.AgentRoundData(body, i, data.cable_length[i], XL, cable, P, data.env)
+        ua = jnp.zeros(team.agent.nu)
+        rows = rounds.AgentRound(team).stage_eq(ad, k, xa, ua)
+        start, width = tm.cable_slice(team, i)
+        u_load = jnp.zeros(team.load.nu).at[start : start + width].set(-cable[k])
+        want, _ = tm.direction_rows(team, i, xa, x, u_load)
+        np.testing.assert_allclose(rows[-want.size :], want, rtol=1e-12, atol=1e-12)
+        assert float(jnp.linalg.norm(want)) > 1e-3  # a random force is not along the cable
+
     sol = jaxadmm.solve(config, "rounds")
     assert sol.status in ("converged", "iteration cap")
-    assert sol.summary()["cables"]["realizable"]
+    if sol.status == "converged":
+        assert sol.summary()["cables"]["realizable"]
