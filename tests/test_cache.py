@@ -125,10 +125,15 @@ def test_cli_second_run_uses_the_cache_and_writes_the_same_result(tmp_path):
 def test_the_test_session_shares_one_compilation_cache():
     """tests/conftest.py points every process of the session (the pytest-xdist controller and
     its workers) at one persistent compilation cache: the directory in the environment the
-    workers inherit."""
+    workers inherit. A test that ran the CLI in this process before (`cli.main` turns the
+    application's cache on, `cache.enable_compilation_cache`) has moved JAX to the
+    application's cache directory since; the order of the tests in a worker decides which."""
     path = os.environ.get("JAXADMM_TEST_XLA_CACHE")
-    if path == "off":
+    if cache._enabled:  # an in-process CLI run: the application's own cache
+        assert jax.config.jax_compilation_cache_dir == str(cache.cache_root() / "xla")
+    elif path == "off":
         assert jax.config.jax_compilation_cache_dir in (None, "")
     else:
         assert path and jax.config.jax_compilation_cache_dir == path
-        assert os.path.isdir(path)
+    if path != "off":
+        assert path and os.path.isdir(path)
