@@ -75,8 +75,8 @@ def test_rounds_carry_the_rows():
     inequalities toward the fixed agents, each agent's problem (the load fixed) its cable along
     the load's force on it, all equal to `model.direction_rows` at a random point. The rounds'
     plans are not judged by flyability here: two rounds on this team end with every subproblem
-    at its iteration cap, and such a plan's cables depend on rounding (a realizable plan under
-    one JAX version, a 90 N push under another); its status must say so."""
+    at its iteration cap, and such a plan's cables depend on rounding (a slack cable 3 mN off
+    its axis under JAX 0.10, a 90 N push under JAX 0.12); its status must say so."""
     import jax
     import jax.numpy as jnp
 
