@@ -30,7 +30,6 @@ objective); "success" for it is feasibility alone (it has no stationarity test).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import multiprocessing
 import os
@@ -132,9 +131,7 @@ def ipopt_processes(configs, processes):
     """CasADi + Ipopt on the problems spread over `processes` worker processes (each builds
     its NLP and solves the first problem once before the clock starts), the fair baseline on
     that many cores. -> (rows with the wall time shared equally, the workers' summed peak RSS
-    in MB), or None without casadi."""
-    if importlib.util.find_spec("casadi") is None:
-        return None
+    in MB)."""
     ctx = multiprocessing.get_context("spawn")
     barrier = ctx.Barrier(processes + 1)
     jobs = [ipopt_kwargs(c) for c in configs]
@@ -294,9 +291,11 @@ def main(argv=None):
     rows = []
     if ipopt is not None:
         rows.append(summarise("casadi+ipopt (loop)", ipopt, rss_mb=ipopt_rss))
+    parallel = None  # Ipopt in K processes, the baseline of the "ratio K" column
     if ipopt_k is not None:
         name = f"casadi+ipopt ({args.processes} processes)"
-        rows.append(summarise(name, ipopt_k[0], ipopt, rss_mb=ipopt_k[1]))
+        parallel = summarise(name, ipopt_k[0], ipopt, rss_mb=ipopt_k[1])
+        rows.append(parallel)
     rows.append(summarise("jaxadmm joint (loop)", joint_rows, ipopt, joint_compile, joint_rss))
     rows.append(summarise("jaxadmm admm (loop)", admm_rows, ipopt, admm_compile, admm_rss))
     base_pps = rows[0]["problems_per_s"]
@@ -364,11 +363,10 @@ def main(argv=None):
                     extra=dict(lane_utilisation=busy),
                 )
             )
-    parallel_pps = ipopt_k and rows[1]["problems_per_s"]
     for r in rows:
         r["ratio_vs_first"] = r["problems_per_s"] / base_pps
         r["ratio_vs_ipopt_processes"] = (
-            r["problems_per_s"] / parallel_pps if parallel_pps else float("nan")
+            r["problems_per_s"] / parallel["problems_per_s"] if parallel else float("nan")
         )
     print(
         f"{M} formations (seed {args.seed}); loops over the first {args.loop}; ratio: "
