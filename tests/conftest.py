@@ -47,9 +47,9 @@ def _shared_compilation_cache() -> None:
         path = tempfile.mkdtemp(prefix="jaxadmm-test-xla-")
         os.environ["JAXADMM_TEST_XLA_CACHE"] = path  # inherited by the workers
         atexit.register(shutil.rmtree, path, ignore_errors=True)
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    from jaxadmm.app.cache import point_compilation_cache
+
+    point_compilation_cache(path)
 
 
 _shared_compilation_cache()

@@ -44,6 +44,14 @@ def cache_root() -> pathlib.Path | None:
     return pathlib.Path(path) if path else pathlib.Path.home() / ".cache" / "jaxadmm"
 
 
+def point_compilation_cache(directory: str | os.PathLike) -> None:
+    """Point JAX's persistent compilation cache at `directory`, caching every program that
+    takes half a second or more to compile (whatever its size)."""
+    jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
 def enable_compilation_cache() -> str | None:
     """Turn JAX's persistent compilation cache on (idempotent); returns the cache directory,
     or None when disabled."""
@@ -54,9 +62,7 @@ def enable_compilation_cache() -> str | None:
     xla = root / "xla"
     if not _enabled:
         xla.mkdir(parents=True, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", str(xla))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+        point_compilation_cache(xla)
         _enabled = True
     return str(root)
 
