@@ -206,3 +206,49 @@ def test_handover_quick(tmp_path):
     assert warm["converged"] and warm["violation"] <= 1e-6
     assert min(cold["gap"], warm["gap"]) == 0.0
     assert "Command: `python experiments/handover.py --quick`" in out.read_text()
+
+
+def test_sensitivity_admm_quick():
+    import jax
+    import jax.numpy as jnp
+    import sensitivity_admm as sa
+
+    import jaxadmm
+    from jaxadmm.app import build
+    from jaxadmm.app import solve as solver
+    from jaxadmm.core import ilqr
+    from jaxadmm.team import admm, subproblems
+
+    rows = sa.main(["--quick"])
+    assert [r["outer"] for r in rows] == [sa.QUICK_OUTER] * 3
+    assert all(math.isfinite(r["cost"]) for r in rows)
+    _, config = sa.generated_config(sa.QUICK_TEAM, {"solver": {"max_outer_iterations": 3}})
+    # without the sensitivities the host loop is ADMM's own (load first): the same iterates
+    ref = jaxadmm.solve(config, "admm")
+    np.testing.assert_allclose(rows[0]["costs"], ref.history["cost"][:3], rtol=1e-8)
+    # the sensitivities are the gradients of the other block's AL objective through its
+    # dynamics: central differences of the objectives, at the presolve's iterate
+    with build.precision(config):
+        team, data, guess = build.from_config(config)
+        settings = solver.admm_settings(config)
+        it = admm.init(team, data, guess.UL, guess.UA, settings, presolve="team").state
+        XL, UL, XA, UA, lam, mu = it.XL, it.UL, it.XA, it.UA, it.lam, it.mu
+        g = sa.load_sensitivity(team, data, XA, UA, lam, mu, UL)
+        h = sa.agents_sensitivity(team, data, XL, UL, XA, lam, mu, UA)
+        W, WL, eps = XA[:, :, : team.dim], XL[:, : team.dim], 1e-6
+        JL = lambda W: sa.load_objective(team, data, XA, UA, lam, mu, UL, W)
+        ad = subproblems._agent_data(team, data, XL, UL, XA, lam, mu)
+        P = sa.AgentWithInputs(team)
+
+        def JA(WL):
+            one = lambda d, x0, U: ilqr.objective(P, (d, WL), ilqr.rollout(P, (d, WL), x0, U), U)
+            return jnp.sum(jax.vmap(one)(ad, data.x0_agents, UA))
+
+        for i, k, j in ((0, 5, 2), (2, 9, 0)):
+            e = jnp.zeros_like(W).at[i, k, j].set(eps)
+            fd = (JL(W + e) - JL(W - e)) / (2 * eps)
+            assert abs(float(g[i, k, j]) - float(fd)) <= 1e-5 * (1 + abs(float(fd)))
+            e = jnp.zeros_like(WL).at[k, j].set(eps)
+            fd = (JA(WL + e) - JA(WL - e)) / (2 * eps)
+            assert abs(float(h[k, j]) - float(fd)) <= 1e-5 * (1 + abs(float(fd)))
+        assert float(jnp.abs(g).max()) > 0 and float(jnp.abs(h).max()) > 0

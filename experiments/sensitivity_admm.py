@@ -1,0 +1,342 @@
+"""Sensitivity-coordinated ADMM for the tension model without position copies (a lever of the
+convergence work, prototyped here, not in the package).
+
+In the tension model each body's dynamics take the other cable ends' positions as inputs. The
+ADMM subproblems hold those inputs fixed, so ADMM seeks a Nash point of the bodies: no body
+accounts for how its motion changes the others' dynamics (`jaxadmm/team/copies.py`). Here each
+body's subproblem gets the missing first-order term instead of copies: agent i adds
+
+    g_iᵀ r_i + ½ s ‖r_i − r̄_i‖²,    g_i,k = ∂J_L / ∂w_i,k,
+
+where J_L is the load's augmented-Lagrangian objective (its cost and the AL terms of its rows)
+along the rollout of its controls, w_i,k the agent positions that enter the load's dynamics at
+knot k, and r̄_i the agent's previous positions; the load adds h_kᵀ r_L,k + ½ s ‖r_L − r̄_L‖²
+with h_k = Σ_i ∂J_i / ∂w_L,k (the agents' objectives through the load position in their
+dynamics). At a fixed point r = r̄, the proximal term vanishes and each body's stationarity
+includes the other bodies' sensitivity: the conditions of the team's optimum, not of a Nash
+point. Both terms enter iLQR as one more residual √s (r − r̄ + g/s). The proximal weight s is
+scaled with the largest penalty, s = s₀ μ_max / μ₀; the sensitivities can start after a number
+of outer iterations and be relaxed (g ← g_prev + β (g − g_prev)).
+
+The outer loop is ADMM's (`jaxadmm.team.admm`: load first, multipliers, the geometric schedule
+with its hold, both stop tests), run from the host one outer iteration at a time; with the
+sensitivities off it reproduces `admm.solve` (the tests check this).
+
+    python experiments/sensitivity_admm.py [--teams g03 g10 ...] [--s 0.3] [--phi 1.05]
+        [--start 0] [--beta 1] [--out FILE] [--json FILE]
+    python experiments/sensitivity_admm.py --quick       # g03, 3 outer iterations (the tests)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import platform
+import time
+
+import common
+import jax
+import jax.numpy as jnp
+
+from jaxadmm.app import build
+from jaxadmm.app import solve as solver
+from jaxadmm.core import ilqr, integrators
+from jaxadmm.team import admm
+from jaxadmm.team import model as tm
+from jaxadmm.team import subproblems as sub
+from jaxadmm.team.copies import model_controls
+from jaxadmm.team.duals import (
+    constraint_values,
+    dual_residual,
+    dual_scale,
+    max_abs,
+    max_violation,
+    update_multipliers,
+)
+
+common.enable_x64()
+
+TENSION_TEAMS = ("g02", "g03", "g06", "g07", "g10", "g11")
+QUICK_TEAM, QUICK_OUTER = "g03", 3
+
+
+def _linear_prox(team, x, G, R, s, k):
+    """√s (r − r̄ + g/s) at knot k: the residual of gᵀr + ½s‖r − r̄‖² (up to a constant)."""
+    n = team.dim
+    return jnp.sqrt(s) * (x[:n] - R[k] + G[k] / s)
+
+
+class _LinearProx:
+    """Mixin over a subproblem: data (its data, G: (N, d) the sensitivity, R: (N, d) the
+    previous positions, s: () the proximal weight); the residuals gain √s (r − r̄ + g/s)."""
+
+    def dynamics(self, d, k, x, v):
+        return super().dynamics(d[0], k, x, v)
+
+    def stage_residual(self, d, k, x, v):
+        base, G, R, s = d
+        own = super().stage_residual(base, k, x, v)
+        return jnp.concatenate([own, _linear_prox(self.team, x, G, R, s, k)])
+
+    def terminal_residual(self, d, x):
+        base, G, R, s = d
+        own = super().terminal_residual(base, x)
+        return jnp.concatenate([own, _linear_prox(self.team, x, G, R, s, -1)])
+
+    def objective_constant(self, d):
+        return super().objective_constant(d[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class CoordinatedAgent(_LinearProx, sub.AgentSubproblem):
+    """Agent i's subproblem plus the load's sensitivity (data: AgentData, G, R, s)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CoordinatedLoad(_LinearProx, sub.LoadSubproblem):
+    """The load's subproblem plus the agents' sensitivity (data: LoadData, H, R, s)."""
+
+
+class _InputsInDynamics:
+    """Mixin over a subproblem: data (its data, the other block's positions its dynamics
+    take); the residuals are the subproblem's own, without the AL constant."""
+
+    def stage_residual(self, d, k, x, v):
+        return super().stage_residual(d[0], k, x, v)
+
+    def terminal_residual(self, d, x):
+        return super().terminal_residual(d[0], x)
+
+    def objective_constant(self, d):
+        return 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadWithInputs(_InputsInDynamics, sub.LoadSubproblem):
+    """The load's AL problem whose dynamics take the agents' positions W: (b, N, d) as inputs
+    (its rows still see LoadData.XA). data: (LoadData, W)."""
+
+    def dynamics(self, d, k, x, v):
+        t, (base, W) = self.team, d
+        u, w = v[: t.load.nu], W[:, k].reshape(-1)
+        p = base.body.params
+        return integrators.discrete_step(t.load, t.integrator, p, x, u, w, base.body.dt)
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentWithInputs(_InputsInDynamics, sub.AgentSubproblem):
+    """Agent i's AL problem whose dynamics take the load's position WL: (N, d) as input.
+    data: (AgentData, WL)."""
+
+    def dynamics(self, d, k, x, v):
+        t, (base, WL) = self.team, d
+        u, p = v[: t.agent.nu], base.body.params
+        return integrators.discrete_step(t.agent, t.integrator, p, x, u, WL[k], base.body.dt)
+
+
+def load_objective(team, data, XA, UA, lam, mu, UL, W):
+    """J_L(W): the load's AL objective along the rollout of UL: (N-1, nuL) with the agents'
+    positions W: (b, N, d) in its dynamics. -> ()."""
+    base = sub.LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
+    P = LoadWithInputs(team)
+    X = ilqr.rollout(P, (base, W), data.x0_load, UL)
+    return ilqr.objective(P, (base, W), X, UL)
+
+
+def load_sensitivity(team, data, XA, UA, lam, mu, UL):
+    """g = ∂J_L/∂W at W = the agents' positions of XA: (b, N, nx). -> (b, N, d)."""
+    f = lambda W: load_objective(team, data, XA, UA, lam, mu, UL, W)
+    return jax.grad(f)(XA[:, :, : team.dim])
+
+
+def agents_sensitivity(team, data, XL, UL, XA_prev, lam, mu, UA):
+    """h = ∂(Σ_i J_i)/∂WL at WL = the load's positions of XL: (N, nxL), J_i agent i's AL
+    objective along the rollout of its controls UA[i]. -> (N, d)."""
+    ad = sub._agent_data(team, data, XL, UL, XA_prev, lam, mu)
+    P = AgentWithInputs(team)
+
+    def total(WL):
+        def one(d, x0, U):
+            return ilqr.objective(P, (d, WL), ilqr.rollout(P, (d, WL), x0, U), U)
+
+        return jnp.sum(jax.vmap(one)(ad, data.x0_agents, UA))
+
+    return jax.grad(total)(XL[:, : team.dim])
+
+
+def make_step(team, settings: admm.Settings, inner_max: int, beta: float, start: int, on: bool):
+    """One outer iteration of load-first ADMM with the sensitivity terms (on=False: none).
+
+    step(data, it, H, G, i, s0) -> ((XL, UL, XA, UA, lam, mu), H, G, record): it the iterate
+    (admm.Iterate's first six fields), H: (N, d), G: (b, N, d) the relaxed sensitivities of the
+    last iteration, i: () outer iterations done, s0: () the proximal weight at the first
+    penalty; record: (primal, dual, cost, converged, inner iterations)."""
+    n = team.dim
+
+    @jax.jit
+    def step(data, it, H, G_prev, i, s0):
+        XL, UL, XA, UA, lam, mu = it
+        cap = jnp.where(i == 0, settings.inner_first_iterations, settings.inner_iterations)
+        args = (settings, cap, inner_max)
+        if not on:  # ADMM's own subproblems
+            L = sub.solve_load(team, data, XA, UA, lam, mu, UL, *args)
+            A = sub.solve_agents(team, data, L.X, L.U, XA, lam, mu, UA, *args)
+            G, H_new = G_prev, H
+        else:
+            active = (i >= start).astype(XL.dtype)
+            s = s0 * max_abs(mu) / settings.penalty_initial
+            dL = (sub.LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu),)
+            dL += (H * active, XL[:, :n], s)
+            P = CoordinatedLoad(team)
+            L = ilqr.solve(P, dL, data.x0_load, UL, settings.inner, inner_max, cap)
+            G = load_sensitivity(team, data, XA, UA, lam, mu, L.U)
+            G = jnp.where(i == 0, G, G_prev + beta * (G - G_prev))
+            ad = sub._agent_data(team, data, L.X, L.U, XA, lam, mu)
+
+            def one(d, g, r, x0, U0):
+                P = CoordinatedAgent(team)
+                return ilqr.solve(P, (d, g, r, s), x0, U0, settings.inner, inner_max, cap)
+
+            A = jax.vmap(one)(ad, G * active, XA[:, :, :n], data.x0_agents, UA)
+            H_new = agents_sensitivity(team, data, L.X, L.U, XA, lam, mu, A.U)
+            H_new = jnp.where(i == 0, H_new, H + beta * (H_new - H))
+        c_half = constraint_values(team, data, L.X, L.U, XA, UA)
+        c = constraint_values(team, data, L.X, L.U, A.X, A.U)
+        primal, dual = max_violation(c), dual_residual(mu, c, c_half)
+        lam = update_multipliers(lam, mu, c, settings.lambda_max)
+        factor = jnp.where(i + 1 < settings.penalty_hold, 1.0, settings.penalty_scaling)
+        mu = jax.tree.map(lambda m: jnp.minimum(m * factor, settings.penalty_max), mu)
+        ul, ua = model_controls(team, L.U, A.U)
+        cost = tm.team_cost(team, data, L.X, ul, A.X, ua)
+        done = (primal <= settings.constraint_tolerance) & (
+            dual <= settings.dual_tolerance * dual_scale(lam)
+        )
+        inner = L.iterations + jnp.max(A.iterations)
+        return (L.X, L.U, A.X, A.U, lam, mu), H_new, G, (primal, dual, cost, done, inner)
+
+    return step
+
+
+def run(config, on=True, s0=0.3, phi=1.05, start=0, beta=1.0, max_outer=None):
+    """ADMM (load first) with or without the sensitivity terms on one config, penalty growth
+    phi after the config's hold. -> dict(status, outer, cost, primal, dual, solve_s, costs)."""
+    with build.precision(config):
+        team, data, guess = build.from_config(config)
+        if team.cable_model != "tension" or team.position_copies:
+            raise ValueError("the sensitivities replace the tension model's position copies")
+        settings = solver.admm_settings(config)._replace(penalty_scaling=phi)
+        max_outer = max_outer or config.solver["max_outer_iterations"]
+        state = admm.init(
+            team, data, guess.UL, guess.UA, settings, presolve=solver.presolve_mode(config)
+        )
+        it = tuple(state.state)[:6]
+        inner_max = max(
+            config.solver["inner_max_iterations"], config.solver["inner_first_max_iterations"]
+        )
+        step = make_step(team, settings, inner_max, beta, start, on)
+        dtype = it[0].dtype
+        H = jnp.zeros((it[0].shape[0], team.dim), dtype)
+        G = jnp.zeros((team.num_agents, it[0].shape[0], team.dim), dtype)
+        costs, status, t0 = [], "iteration cap", time.perf_counter()
+        for i in range(max_outer):
+            it, H, G, (primal, dual, cost, done, _) = step(
+                data, it, H, G, jnp.int32(i), jnp.asarray(s0, dtype)
+            )
+            costs.append(float(cost))
+            if not jnp.isfinite(cost):
+                status = "non-finite"
+                break
+            if bool(done):
+                status = "converged"
+                break
+        return dict(
+            status=status,
+            outer=i + 1,
+            cost=costs[-1],
+            primal=float(primal),
+            dual=float(dual),
+            solve_s=time.perf_counter() - t0,
+            costs=costs,
+        )
+
+
+def generated_config(key, quick=None):
+    team = next(t for t in common.generated_teams() if t.name.startswith(key))
+    return team.name, common.load(team.base, overrides=team.overrides, quick=quick)
+
+
+HEADER = ["team", "variant", "status", "outer it.", "cost", "max\\|c\\|", "gap to the joint solve"]
+
+
+def _gap(r) -> str:
+    if r["gap"] != r["gap"]:  # the joint solve did not converge (the quick mode's cap)
+        return "–"
+    return f"{100 * r['gap']:+.2f} %" if abs(r["gap"]) < 10 else f"{r['gap']:+.1e}×"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--teams", nargs="+", default=list(TENSION_TEAMS))
+    ap.add_argument("--s", type=float, default=0.3, help="proximal weight s0 at the first penalty")
+    ap.add_argument("--phi", type=float, default=1.05, help="penalty growth after the hold")
+    ap.add_argument("--start", type=int, default=0, help="outer iteration of the first terms")
+    ap.add_argument("--beta", type=float, default=1.0, help="relaxation of the sensitivities")
+    ap.add_argument("--quick", action="store_true", help=f"{QUICK_TEAM}, {QUICK_OUTER} outer it.")
+    ap.add_argument("--out", help="write the Markdown report here")
+    ap.add_argument("--json", help="write the rows as JSON here")
+    a = ap.parse_args(argv)
+    teams = [QUICK_TEAM] if a.quick else a.teams
+    quick = {"solver": {"max_outer_iterations": QUICK_OUTER}} if a.quick else None
+    import jaxadmm
+
+    rows = []
+    for key in teams:
+        name, config = generated_config(key, quick)
+        joint = jaxadmm.solve(config, "joint")
+        for variant, kw in (
+            ("ADMM, schedule phi = 1.3 (the default)", dict(on=False, phi=1.3)),
+            (f"ADMM, phi = {a.phi}", dict(on=False, phi=a.phi)),
+            (
+                f"sensitivities, s0 = {a.s}, phi = {a.phi}, start {a.start}, beta {a.beta}",
+                dict(on=True, s0=a.s, phi=a.phi, start=a.start, beta=a.beta),
+            ),
+        ):
+            r = run(config, **kw)
+            gap = r["cost"] / joint.cost - 1.0 if joint.converged else float("nan")
+            rows.append(dict(team=name, variant=variant, joint_cost=joint.cost, gap=gap, **r))
+            print(f"{name} | {variant}: {r['status']} {r['outer']} {r['cost']:.6g}", flush=True)
+    cells = [
+        [
+            r["team"],
+            r["variant"],
+            r["status"],
+            str(r["outer"]),
+            f"{r['cost']:.6f}" if abs(r["cost"]) < 1e6 else f"{r['cost']:.1e}",
+            f"{r['primal']:.1e}",
+            _gap(r),
+        ]
+        for r in rows
+    ]
+    text = "\n".join(
+        [
+            "# Sensitivity-coordinated ADMM (tension model, no copies)",
+            "",
+            f"Command: `python experiments/sensitivity_admm.py{' --quick' if a.quick else ''}`. "
+            f"Date: {datetime.date.today().isoformat()}. Machine: {platform.machine()}, "
+            f"Python {platform.python_version()}, float64, CPU.",
+            "",
+            common.markdown_table(HEADER, cells),
+            "",
+        ]
+    )
+    print(text)
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(text)
+    common.dump_rows(a.json, rows)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
