@@ -33,7 +33,6 @@ import argparse
 import dataclasses
 import datetime
 import platform
-import time
 
 import common
 import jax
@@ -171,7 +170,7 @@ def make_step(team, settings: admm.Settings, inner_max: int, beta: float, start:
     step(data, it, H, G, i, s0) -> ((XL, UL, XA, UA, lam, mu), H, G, record): it the iterate
     (admm.Iterate's first six fields), H: (N, d), G: (b, N, d) the relaxed sensitivities of the
     last iteration, i: () outer iterations done, s0: () the proximal weight at the first
-    penalty; record: (primal, dual, cost, converged, inner iterations)."""
+    penalty; record: (primal, dual, cost, converged)."""
     n = team.dim
 
     @jax.jit
@@ -186,8 +185,8 @@ def make_step(team, settings: admm.Settings, inner_max: int, beta: float, start:
         else:
             active = (i >= start).astype(XL.dtype)
             s = s0 * max_abs(mu) / settings.penalty_initial
-            dL = (sub.LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu),)
-            dL += (H * active, XL[:, :n], s)
+            base = sub.LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
+            dL = (base, H * active, XL[:, :n], s)
             P = CoordinatedLoad(team)
             L = ilqr.solve(P, dL, data.x0_load, UL, settings.inner, inner_max, cap)
             G = load_sensitivity(team, data, XA, UA, lam, mu, L.U)
@@ -212,15 +211,14 @@ def make_step(team, settings: admm.Settings, inner_max: int, beta: float, start:
         done = (primal <= settings.constraint_tolerance) & (
             dual <= settings.dual_tolerance * dual_scale(lam)
         )
-        inner = L.iterations + jnp.max(A.iterations)
-        return (L.X, L.U, A.X, A.U, lam, mu), H_new, G, (primal, dual, cost, done, inner)
+        return (L.X, L.U, A.X, A.U, lam, mu), H_new, G, (primal, dual, cost, done)
 
     return step
 
 
 def run(config, on=True, s0=0.3, phi=1.05, start=0, beta=1.0, max_outer=None):
     """ADMM (load first) with or without the sensitivity terms on one config, penalty growth
-    phi after the config's hold. -> dict(status, outer, cost, primal, dual, solve_s, costs)."""
+    phi after the config's hold. -> dict(status, outer, cost, primal, dual, costs)."""
     with build.precision(config):
         team, data, guess = build.from_config(config)
         if team.cable_model != "tension" or team.position_copies:
@@ -238,9 +236,9 @@ def run(config, on=True, s0=0.3, phi=1.05, start=0, beta=1.0, max_outer=None):
         dtype = it[0].dtype
         H = jnp.zeros((it[0].shape[0], team.dim), dtype)
         G = jnp.zeros((team.num_agents, it[0].shape[0], team.dim), dtype)
-        costs, status, t0 = [], "iteration cap", time.perf_counter()
+        costs, status = [], "iteration cap"
         for i in range(max_outer):
-            it, H, G, (primal, dual, cost, done, _) = step(
+            it, H, G, (primal, dual, cost, done) = step(
                 data, it, H, G, jnp.int32(i), jnp.asarray(s0, dtype)
             )
             costs.append(float(cost))
@@ -256,12 +254,12 @@ def run(config, on=True, s0=0.3, phi=1.05, start=0, beta=1.0, max_outer=None):
             cost=costs[-1],
             primal=float(primal),
             dual=float(dual),
-            solve_s=time.perf_counter() - t0,
             costs=costs,
         )
 
 
 def generated_config(key, quick=None):
+    """(team name, config) of the generated team whose name starts with key."""
     team = next(t for t in common.generated_teams() if t.name.startswith(key))
     return team.name, common.load(team.base, overrides=team.overrides, quick=quick)
 
