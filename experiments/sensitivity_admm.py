@@ -164,8 +164,15 @@ def agents_sensitivity(team, data, XL, UL, XA_prev, lam, mu, UA):
     return jax.grad(total)(XL[:, : team.dim])
 
 
-def make_step(team, settings: admm.Settings, inner_max: int, beta: float, start: int, on: bool):
-    """One outer iteration of load-first ADMM with the sensitivity terms (on=False: none).
+TERMS = ("both", "agents", "load")  # which bodies get the other block's sensitivity
+
+
+def make_step(
+    team, settings: admm.Settings, inner_max: int, beta: float, start: int, on: bool, terms="both"
+):
+    """One outer iteration of load-first ADMM with the sensitivity terms (on=False: none;
+    terms: "both", "agents" (only the agents get g, the load keeps its proximal term with
+    h = 0) or "load" (only the load gets h)).
 
     step(data, it, H, G, i, s0) -> ((XL, UL, XA, UA, lam, mu), H, G, record): it the iterate
     (admm.Iterate's first six fields), H: (N, d), G: (b, N, d) the relaxed sensitivities of the
@@ -184,9 +191,10 @@ def make_step(team, settings: admm.Settings, inner_max: int, beta: float, start:
             G, H_new = G_prev, H
         else:
             active = (i >= start).astype(XL.dtype)
+            on_load, on_agents = terms in ("both", "load"), terms in ("both", "agents")
             s = s0 * max_abs(mu) / settings.penalty_initial
             base = sub.LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
-            dL = (base, H * active, XL[:, :n], s)
+            dL = (base, H * active * on_load, XL[:, :n], s)
             P = CoordinatedLoad(team)
             L = ilqr.solve(P, dL, data.x0_load, UL, settings.inner, inner_max, cap)
             G = load_sensitivity(team, data, XA, UA, lam, mu, L.U)
@@ -197,7 +205,7 @@ def make_step(team, settings: admm.Settings, inner_max: int, beta: float, start:
                 P = CoordinatedAgent(team)
                 return ilqr.solve(P, (d, g, r, s), x0, U0, settings.inner, inner_max, cap)
 
-            A = jax.vmap(one)(ad, G * active, XA[:, :, :n], data.x0_agents, UA)
+            A = jax.vmap(one)(ad, G * active * on_agents, XA[:, :, :n], data.x0_agents, UA)
             H_new = agents_sensitivity(team, data, L.X, L.U, XA, lam, mu, A.U)
             H_new = jnp.where(i == 0, H_new, H + beta * (H_new - H))
         c_half = constraint_values(team, data, L.X, L.U, XA, UA)
@@ -216,9 +224,11 @@ def make_step(team, settings: admm.Settings, inner_max: int, beta: float, start:
     return step
 
 
-def run(config, on=True, s0=0.3, phi=1.05, start=0, beta=1.0, max_outer=None):
+def run(config, on=True, s0=0.3, phi=1.05, start=0, beta=1.0, terms="both", max_outer=None):
     """ADMM (load first) with or without the sensitivity terms on one config, penalty growth
     phi after the config's hold. -> dict(status, outer, cost, primal, dual, costs)."""
+    if terms not in TERMS:
+        raise ValueError(f"terms must be one of {TERMS}, not {terms!r}")
     with build.precision(config):
         team, data, guess = build.from_config(config)
         if team.cable_model != "tension" or team.position_copies:
@@ -232,7 +242,7 @@ def run(config, on=True, s0=0.3, phi=1.05, start=0, beta=1.0, max_outer=None):
         inner_max = max(
             config.solver["inner_max_iterations"], config.solver["inner_first_max_iterations"]
         )
-        step = make_step(team, settings, inner_max, beta, start, on)
+        step = make_step(team, settings, inner_max, beta, start, on, terms)
         dtype = it[0].dtype
         H = jnp.zeros((it[0].shape[0], team.dim), dtype)
         G = jnp.zeros((team.num_agents, it[0].shape[0], team.dim), dtype)
@@ -273,6 +283,17 @@ def _gap(r) -> str:
     return f"{100 * r['gap']:+.2f} %" if abs(r["gap"]) < 10 else f"{r['gap']:+.1e}×"
 
 
+def _options(a) -> str:
+    """The command line's options that change the table (not --out, --json), as typed."""
+    defaults = dict(teams=list(TENSION_TEAMS), s=0.3, phi=1.05, start=0, beta=1.0, terms="both")
+    opts = [" --quick"] if a.quick else []
+    for key, default in defaults.items():
+        value = getattr(a, key)
+        if value != default:
+            opts.append(f" --{key} " + (" ".join(value) if key == "teams" else str(value)))
+    return "".join(opts)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--teams", nargs="+", default=list(TENSION_TEAMS))
@@ -280,6 +301,7 @@ def main(argv=None):
     ap.add_argument("--phi", type=float, default=1.05, help="penalty growth after the hold")
     ap.add_argument("--start", type=int, default=0, help="outer iteration of the first terms")
     ap.add_argument("--beta", type=float, default=1.0, help="relaxation of the sensitivities")
+    ap.add_argument("--terms", choices=TERMS, default="both", help="which bodies get them")
     ap.add_argument("--quick", action="store_true", help=f"{QUICK_TEAM}, {QUICK_OUTER} outer it.")
     ap.add_argument("--out", help="write the Markdown report here")
     ap.add_argument("--json", help="write the rows as JSON here")
@@ -296,8 +318,9 @@ def main(argv=None):
             ("ADMM, schedule phi = 1.3 (the default)", dict(on=False, phi=1.3)),
             (f"ADMM, phi = {a.phi}", dict(on=False, phi=a.phi)),
             (
-                f"sensitivities, s0 = {a.s}, phi = {a.phi}, start {a.start}, beta {a.beta}",
-                dict(on=True, s0=a.s, phi=a.phi, start=a.start, beta=a.beta),
+                f"sensitivities ({a.terms}), s0 = {a.s}, phi = {a.phi}, start {a.start}, "
+                f"beta {a.beta}",
+                dict(on=True, s0=a.s, phi=a.phi, start=a.start, beta=a.beta, terms=a.terms),
             ),
         ):
             r = run(config, **kw)
@@ -320,7 +343,7 @@ def main(argv=None):
         [
             "# Sensitivity-coordinated ADMM (tension model, no copies)",
             "",
-            f"Command: `python experiments/sensitivity_admm.py{' --quick' if a.quick else ''}`. "
+            f"Command: `python experiments/sensitivity_admm.py{_options(a)}`. "
             f"Date: {datetime.date.today().isoformat()}. Machine: {platform.machine()}, "
             f"Python {platform.python_version()}, float64, CPU.",
             "",

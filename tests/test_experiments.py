@@ -219,13 +219,19 @@ def test_sensitivity_admm_quick():
     from jaxadmm.core import ilqr
     from jaxadmm.team import admm, subproblems
 
-    rows = sa.main(["--quick"])
+    rows = sa.main(["--quick", "--terms", "agents"])
     assert [r["outer"] for r in rows] == [sa.QUICK_OUTER] * 3
     assert all(math.isfinite(r["cost"]) for r in rows)
     _, config = sa.generated_config(sa.QUICK_TEAM, {"solver": {"max_outer_iterations": 3}})
     # without the sensitivities the host loop is ADMM's own (load first): the same iterates
     ref = jaxadmm.solve(config, "admm")
     np.testing.assert_allclose(rows[0]["costs"], ref.history["cost"][:3], rtol=1e-8)
+    # --terms agents drops only the load's term h, which is zero in the first outer iteration
+    # (it is taken from the agents' solves): the same first iterate as with both terms, then
+    # another one
+    both = sa.run(config, on=True, terms="both")["costs"]
+    np.testing.assert_allclose(rows[2]["costs"][0], both[0], rtol=1e-10)
+    assert abs(rows[2]["costs"][1] - both[1]) > 1e-8 * abs(both[1])
     # the sensitivities are the gradients of the other block's AL objective through its
     # dynamics: central differences of the objectives, at the presolve's iterate
     with build.precision(config):
