@@ -16,14 +16,15 @@ dynamics). At a fixed point r = r̄, the proximal term vanishes and each body's 
 includes the other bodies' sensitivity: the conditions of the team's optimum, not of a Nash
 point. Both terms enter iLQR as one more residual √s (r − r̄ + g/s). The proximal weight s is
 scaled with the largest penalty, s = s₀ μ_max / μ₀; the sensitivities can start after a number
-of outer iterations and be relaxed (g ← g_prev + β (g − g_prev)).
+of outer iterations and be relaxed (g ← g_prev + β (g − g_prev)), and either block's term
+can be left out (`--terms agents`: only the agents get g; the load keeps its proximal term).
 
 The outer loop is ADMM's (`jaxadmm.team.admm`: load first, multipliers, the geometric schedule
 with its hold, both stop tests), run from the host one outer iteration at a time; with the
 sensitivities off it reproduces `admm.solve` (the tests check this).
 
     python experiments/sensitivity_admm.py [--teams g03 g10 ...] [--s 0.3] [--phi 1.05]
-        [--start 0] [--beta 1] [--out FILE] [--json FILE]
+        [--start 0] [--beta 1] [--terms both|agents|load] [--out FILE] [--json FILE]
     python experiments/sensitivity_admm.py --quick       # g03, 3 outer iterations (the tests)
 """
 
