@@ -198,8 +198,10 @@ def make_step(
             dL = (base, H * active * on_load, XL[:, :n], s)
             P = CoordinatedLoad(team)
             L = ilqr.solve(P, dL, data.x0_load, UL, settings.inner, inner_max, cap)
-            G = load_sensitivity(team, data, XA, UA, lam, mu, L.U)
-            G = jnp.where(i == 0, G, G_prev + beta * (G - G_prev))
+            G = G_prev  # each block's sensitivity only where a body uses it
+            if on_agents:
+                G = load_sensitivity(team, data, XA, UA, lam, mu, L.U)
+                G = jnp.where(i == 0, G, G_prev + beta * (G - G_prev))
             ad = sub._agent_data(team, data, L.X, L.U, XA, lam, mu)
 
             def one(d, g, r, x0, U0):
@@ -207,8 +209,10 @@ def make_step(
                 return ilqr.solve(P, (d, g, r, s), x0, U0, settings.inner, inner_max, cap)
 
             A = jax.vmap(one)(ad, G * active * on_agents, XA[:, :, :n], data.x0_agents, UA)
-            H_new = agents_sensitivity(team, data, L.X, L.U, XA, lam, mu, A.U)
-            H_new = jnp.where(i == 0, H_new, H + beta * (H_new - H))
+            H_new = H
+            if on_load:
+                H_new = agents_sensitivity(team, data, L.X, L.U, XA, lam, mu, A.U)
+                H_new = jnp.where(i == 0, H_new, H + beta * (H_new - H))
         c_half = constraint_values(team, data, L.X, L.U, XA, UA)
         c = constraint_values(team, data, L.X, L.U, A.X, A.U)
         primal, dual = max_violation(c), dual_residual(mu, c, c_half)
@@ -284,13 +288,12 @@ def _gap(r) -> str:
     return f"{100 * r['gap']:+.2f} %" if abs(r["gap"]) < 10 else f"{r['gap']:+.1e}×"
 
 
-def _options(a) -> str:
+def _options(ap, a) -> str:
     """The command line's options that change the table (not --out, --json), as typed."""
-    defaults = dict(teams=list(TENSION_TEAMS), s=0.3, phi=1.05, start=0, beta=1.0, terms="both")
     opts = [" --quick"] if a.quick else []
-    for key, default in defaults.items():
+    for key in ("teams", "s", "phi", "start", "beta", "terms"):
         value = getattr(a, key)
-        if value != default:
+        if value != ap.get_default(key):
             opts.append(f" --{key} " + (" ".join(value) if key == "teams" else str(value)))
     return "".join(opts)
 
@@ -344,7 +347,7 @@ def main(argv=None):
         [
             "# Sensitivity-coordinated ADMM (tension model, no copies)",
             "",
-            f"Command: `python experiments/sensitivity_admm.py{_options(a)}`. "
+            f"Command: `python experiments/sensitivity_admm.py{_options(ap, a)}`. "
             f"Date: {datetime.date.today().isoformat()}. Machine: {platform.machine()}, "
             f"Python {platform.python_version()}, float64, CPU.",
             "",
