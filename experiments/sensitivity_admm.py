@@ -1,10 +1,10 @@
-"""Sensitivity-coordinated ADMM for the tension model without position copies (a lever of the
-convergence work, prototyped here, not in the package).
+"""Sensitivity-coordinated ADMM for the tension model without position copies: the variants
+of the lever, run from the host one outer iteration at a time.
 
 In the tension model each body's dynamics take the other cable ends' positions as inputs. The
-ADMM subproblems hold those inputs fixed, so ADMM seeks a Nash point of the bodies: no body
-accounts for how its motion changes the others' dynamics (`jaxadmm/team/copies.py`). Here each
-body's subproblem gets the missing first-order term instead of copies: agent i adds
+ADMM subproblems hold those inputs fixed, so plain ADMM seeks a Nash point of the bodies: no
+body accounts for how its motion changes the others' dynamics (`jaxadmm/team/copies.py`). Here
+each body's subproblem gets the missing first-order term instead of copies: agent i adds
 
     g_iᵀ r_i + ½ s ‖r_i − r̄_i‖²,    g_i,k = ∂J_L / ∂w_i,k,
 
@@ -19,9 +19,13 @@ scaled with the largest penalty, s = s₀ μ_max / μ₀; the sensitivities can 
 of outer iterations and be relaxed (g ← g_prev + β (g − g_prev)), and either block's term
 can be left out (`--terms agents`: only the agents get g; the load keeps its proximal term).
 
-The outer loop is ADMM's (`jaxadmm.team.admm`: load first, multipliers, the geometric schedule
-with its hold, both stop tests), run from the host one outer iteration at a time; with the
-sensitivities off it reproduces `admm.solve` (the tests check this).
+The package's default for these teams is the variant `--terms agents --start 40 --phi 1.05
+--s 0.3`, compiled into ADMM's step (`jaxadmm/team/sensitivity.py`, `solver.coordination`);
+this script shares its subproblem classes and keeps the variants around it (both terms, the
+load's term, relaxation, other starts). The outer loop is ADMM's (load first, multipliers, the
+geometric schedule with its hold, both stop tests); with the sensitivities off it reproduces
+`admm.solve` without coordination, with the agents' term the package's coordinated solve (the
+tests check both).
 
     python experiments/sensitivity_admm.py [--teams g03 g10 ...] [--s 0.3] [--phi 1.05]
         [--start 0] [--beta 1] [--terms both|agents|load] [--out FILE] [--json FILE]
@@ -54,6 +58,13 @@ from jaxadmm.team.duals import (
     max_violation,
     update_multipliers,
 )
+from jaxadmm.team.sensitivity import (
+    CoordinatedAgent,
+    InputsInDynamics,
+    LoadWithInputs,
+    ProximalLoad,
+    load_sensitivity,
+)
 
 common.enable_x64()
 
@@ -61,71 +72,13 @@ TENSION_TEAMS = ("g02", "g03", "g06", "g07", "g10", "g11")
 QUICK_TEAM, QUICK_OUTER = "g03", 3
 
 
-def _linear_prox(team, x, G, R, s, k):
-    """√s (r − r̄ + g/s) at knot k: the residual of gᵀr + ½s‖r − r̄‖² (up to a constant)."""
-    n = team.dim
-    return jnp.sqrt(s) * (x[:n] - R[k] + G[k] / s)
-
-
-class _LinearProx:
-    """Mixin over a subproblem: data (its data, G: (N, d) the sensitivity, R: (N, d) the
-    previous positions, s: () the proximal weight); the residuals gain √s (r − r̄ + g/s)."""
-
-    def dynamics(self, d, k, x, v):
-        return super().dynamics(d[0], k, x, v)
-
-    def stage_residual(self, d, k, x, v):
-        base, G, R, s = d
-        own = super().stage_residual(base, k, x, v)
-        return jnp.concatenate([own, _linear_prox(self.team, x, G, R, s, k)])
-
-    def terminal_residual(self, d, x):
-        base, G, R, s = d
-        own = super().terminal_residual(base, x)
-        return jnp.concatenate([own, _linear_prox(self.team, x, G, R, s, -1)])
-
-    def objective_constant(self, d):
-        return super().objective_constant(d[0])
+class CoordinatedLoad(ProximalLoad):
+    """The load's subproblem plus the agents' sensitivity hᵀr_L + ½ s ‖r_L − r̄_L‖² (data:
+    LoadData, H, R, s; the package's `ProximalLoad` with H in place of its zero)."""
 
 
 @dataclasses.dataclass(frozen=True)
-class CoordinatedAgent(_LinearProx, sub.AgentSubproblem):
-    """Agent i's subproblem plus the load's sensitivity (data: AgentData, G, R, s)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class CoordinatedLoad(_LinearProx, sub.LoadSubproblem):
-    """The load's subproblem plus the agents' sensitivity (data: LoadData, H, R, s)."""
-
-
-class _InputsInDynamics:
-    """Mixin over a subproblem: data (its data, the other block's positions its dynamics
-    take); the residuals are the subproblem's own, without the AL constant."""
-
-    def stage_residual(self, d, k, x, v):
-        return super().stage_residual(d[0], k, x, v)
-
-    def terminal_residual(self, d, x):
-        return super().terminal_residual(d[0], x)
-
-    def objective_constant(self, d):
-        return 0.0
-
-
-@dataclasses.dataclass(frozen=True)
-class LoadWithInputs(_InputsInDynamics, sub.LoadSubproblem):
-    """The load's AL problem whose dynamics take the agents' positions W: (b, N, d) as inputs
-    (its rows still see LoadData.XA). data: (LoadData, W)."""
-
-    def dynamics(self, d, k, x, v):
-        t, (base, W) = self.team, d
-        u, w = v[: t.load.nu], W[:, k].reshape(-1)
-        p = base.body.params
-        return integrators.discrete_step(t.load, t.integrator, p, x, u, w, base.body.dt)
-
-
-@dataclasses.dataclass(frozen=True)
-class AgentWithInputs(_InputsInDynamics, sub.AgentSubproblem):
+class AgentWithInputs(InputsInDynamics, sub.AgentSubproblem):
     """Agent i's AL problem whose dynamics take the load's position WL: (N, d) as input.
     data: (AgentData, WL)."""
 
@@ -142,12 +95,6 @@ def load_objective(team, data, XA, UA, lam, mu, UL, W):
     P = LoadWithInputs(team)
     X = ilqr.rollout(P, (base, W), data.x0_load, UL)
     return ilqr.objective(P, (base, W), X, UL)
-
-
-def load_sensitivity(team, data, XA, UA, lam, mu, UL):
-    """g = ∂J_L/∂W at W = the agents' positions of XA: (b, N, nx). -> (b, N, d)."""
-    f = lambda W: load_objective(team, data, XA, UA, lam, mu, UL, W)
-    return jax.grad(f)(XA[:, :, : team.dim])
 
 
 def agents_sensitivity(team, data, XL, UL, XA_prev, lam, mu, UA):
@@ -319,8 +266,8 @@ def main(argv=None):
         name, config = generated_config(key, quick)
         joint = jaxadmm.solve(config, "joint")
         for variant, kw in (
-            ("ADMM, schedule phi = 1.3 (the default)", dict(on=False, phi=1.3)),
-            (f"ADMM, phi = {a.phi}", dict(on=False, phi=a.phi)),
+            ("ADMM without coordination, phi = 1.3", dict(on=False, phi=1.3)),
+            (f"ADMM without coordination, phi = {a.phi}", dict(on=False, phi=a.phi)),
             (
                 f"sensitivities ({a.terms}), s0 = {a.s}, phi = {a.phi}, start {a.start}, "
                 f"beta {a.beta}",

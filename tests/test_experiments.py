@@ -223,9 +223,22 @@ def test_sensitivity_admm_quick():
     assert [r["outer"] for r in rows] == [sa.QUICK_OUTER] * 3
     assert all(math.isfinite(r["cost"]) for r in rows)
     _, config = sa.generated_config(sa.QUICK_TEAM, {"solver": {"max_outer_iterations": 3}})
-    # without the sensitivities the host loop is ADMM's own (load first): the same iterates
-    ref = jaxadmm.solve(config, "admm")
+    # without the sensitivities the host loop is ADMM's own (load first, no coordination): the
+    # same iterates
+    ref = jaxadmm.solve(config.replace(solver={"coordination": "none"}), "admm")
     np.testing.assert_allclose(rows[0]["costs"], ref.history["cost"][:3], rtol=1e-8)
+    # with the agents' term from the first outer iteration it is the package's coordinated
+    # solve (`jaxadmm/team/sensitivity.py`, compiled into ADMM's step)
+    coordinated = config.replace(
+        solver={
+            "sensitivity_start": 0,
+            "sensitivity_weight": 0.3,
+            "sensitivity_penalty_scaling": 1.05,
+        }
+    )
+    ref = jaxadmm.solve(coordinated, "admm")
+    assert ref.summary()["coordination"] == "sensitivity"
+    np.testing.assert_allclose(rows[2]["costs"], ref.history["cost"][:3], rtol=1e-8)
     # --terms agents drops only the load's term h, which is zero in the first outer iteration
     # (it is taken from the agents' solves): the same first iterate as with both terms, then
     # another one

@@ -410,6 +410,8 @@ def test_summary_from_solution_fields(tmp_path):
         "inner_stops",
         "optimality",
         "method",
+        "coordination",
+        "coordination_fallback",
         "outer_iterations",
         "solve_time_s",
         "compile_time_s",

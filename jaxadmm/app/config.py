@@ -36,6 +36,7 @@ METHODS = ("admm", "admm-parallel", "joint", "rounds")
 GUESSES = ("static", "hover", "constant", "uniform", "trim")
 FORMATION_PRESETS = ("ral20",)
 PENALTY_SCHEDULES = ("geometric", "adaptive")
+COORDINATIONS = ("auto", "none", "sensitivity")
 PRESOLVE_COSTS = ("load", "team")
 BATCH_SCHEDULERS = ("chunks", "refill", "resident", "loop")
 MPC_HORIZONS = ("fixed", "shrinking")
@@ -201,6 +202,44 @@ SCHEMA: dict[str, dict[str, Field]] = {
             False,
             doc="tension-model ADMM: each body optimises copies of the other "
             "cable ends' positions, tied by coupling constraints",
+        ),
+        "coordination": F(
+            "str",
+            "auto",
+            choices=COORDINATIONS,
+            doc="ADMM: 'sensitivity' gives each agent the first-order sensitivity of the "
+            "load's objective to its position (tension model without position copies, method "
+            "'admm'); 'none': plain ADMM; 'auto': 'sensitivity' where it applies",
+        ),
+        "sensitivity_weight": F(
+            "float",
+            0.3,
+            **POS,
+            doc="coordination 'sensitivity': proximal weight at the initial penalty (it "
+            "grows with the largest penalty)",
+        ),
+        "sensitivity_start": F(
+            "int",
+            40,
+            low=0,
+            high=100000,
+            doc="coordination 'sensitivity': outer iterations before the agents get the "
+            "load's sensitivity (the proximal terms act from the first)",
+        ),
+        "sensitivity_penalty_scaling": F(
+            "float",
+            1.05,
+            low=1.0,
+            doc="coordination 'sensitivity': the geometric penalty growth, in place of "
+            "penalty_scaling",
+        ),
+        "sensitivity_fallback": F(
+            "float",
+            100.0,
+            low=1.0,
+            doc="coordination 'sensitivity': when max |c| exceeds this many times its lowest "
+            "value, ADMM goes back to its iterate at sensitivity_start and on without the "
+            "coordination (summary.json: coordination_fallback)",
         ),
         "max_rounds": F(
             "int",
@@ -523,6 +562,23 @@ class Config:
         cable-force vectors that may push or pull sideways, not flyable."""
         p = self.problem
         return p["cable_model"] == "force" and p["cable_direction"] == "free"
+
+    def coordination(self, method: str) -> str:
+        """The ADMM coordination `method` runs with: solver.coordination, where "auto" is
+        "sensitivity" for method "admm" on the tension model without position copies, else
+        "none"; "none" for every other method."""
+        s, p = self.solver, self.problem
+        if method == "admm-parallel" and s["coordination"] == "sensitivity":
+            raise ConfigError(
+                f"{self.source}: solver.coordination: 'sensitivity' needs method 'admm' "
+                f"(the load first), got {method!r}"
+            )
+        if method != "admm":
+            return "none"
+        if s["coordination"] != "auto":
+            return s["coordination"]
+        plain = p["cable_model"] != "tension" or s["position_copies"]
+        return "none" if plain else "sensitivity"
 
     @property
     def taut_cables(self) -> bool:
@@ -906,6 +962,15 @@ def _check_consistency(source, c):
     s = c["solver"]
     if s["inner_first_max_iterations"] > 0 and s["inner_first_max_iterations"] < 1:
         _fail(source, "solver.inner_first_max_iterations", "must be 0 or >= 1")
+    if s["coordination"] == "sensitivity":
+        copies = s["position_copies"] and c["problem"]["cable_model"] == "tension"
+        if c["problem"]["cable_model"] != "tension" or copies:
+            _fail(
+                source,
+                "solver.coordination",
+                "'sensitivity' needs problem.cable_model = \"tension\" without "
+                "solver.position_copies",
+            )
     _check_constraints(source, c)
     _check_batch(source, c)
 

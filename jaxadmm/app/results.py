@@ -224,6 +224,8 @@ def summary(solution) -> dict:
         "inner_stops": getattr(solution, "inner_stops", {}),
         "optimality": getattr(solution, "optimality", None),
         "method": solution.method,
+        "coordination": config.coordination(solution.method),
+        "coordination_fallback": getattr(solution, "coordination_fallback", None),
         "outer_iterations": solution.outer_iterations,
         "solve_time_s": solution.solve_time_s,
         "compile_time_s": solution.compile_time_s,

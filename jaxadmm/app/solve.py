@@ -43,7 +43,8 @@ class Solution:
     `solve` or a batch computes it; inner_stops: {status label: count} over every inner solve
     (ADMM's subproblem iLQR solves, the joint solve's iLQR solves, the rounds' AL-iLQR
     solves): "stalled" ones stopped because their cost stopped changing, not on a
-    stationarity test.
+    stationarity test; coordination_fallback: the outer iteration at which ADMM's sensitivity
+    coordination fell back to plain ADMM (`admm.Guard`), None if it did not or had none.
     """
 
     method: str
@@ -68,6 +69,7 @@ class Solution:
     presolve: str | None = None
     optimality: dict | None = None
     inner_stops: dict = dataclasses.field(default_factory=dict)
+    coordination_fallback: int | None = None
 
     def summary(self) -> dict:
         """The summary.json fields (`results.summary`)."""
@@ -94,6 +96,10 @@ def admm_settings(config: Config) -> admm.Settings:
         inner=ilqr.Settings(cost_tolerance=s["inner_cost_tolerance"]),
         inner_iterations=s["inner_max_iterations"],
         inner_first_iterations=s["inner_first_max_iterations"] or s["inner_max_iterations"],
+        sensitivity_weight=s["sensitivity_weight"],
+        sensitivity_start=s["sensitivity_start"],
+        sensitivity_penalty_scaling=s["sensitivity_penalty_scaling"],
+        sensitivity_fallback=s["sensitivity_fallback"],
     )
 
 
@@ -142,6 +148,7 @@ def admm_static(config: Config, method: str, progress: Callable | None = None) -
         store_iterates=s["store_iterates"],
         progress=progress,
         presolve=presolve_mode(config),
+        coordination=config.coordination(method),
     )
 
 
@@ -336,6 +343,8 @@ def admm_solution(
     out.stop_tests = stop_tests(config, method, sol)
     if presolve_mode(config) != "none":
         out.presolve = Status(int(sol.presolve_status)).label
+    if int(sol.fallback) >= 0:
+        out.coordination_fallback = int(sol.fallback)
     return out
 
 

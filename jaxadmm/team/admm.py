@@ -31,9 +31,10 @@ compiled in only then).
 Local constraints of each body (`environment.py`: thrust, floor, ceiling, obstacles, taut
 cables, separation against the other agents' previous trajectories) are inequality terms of
 the same augmented Lagrangian, in that body's subproblem only. For the tension model,
-`team.position_copies` adds position copies (`copies.py`). `presolve="load"` starts from the load
-solved alone, `presolve="team"` from the best rigid-formation motion of the whole team
-(`presolve_load`).
+`team.position_copies` adds position copies (`copies.py`); without them, coordination
+"sensitivity" gives the agents the load's sensitivity to their positions (`sensitivity.py`).
+`presolve="load"` starts from the load solved alone, `presolve="team"` from the best
+rigid-formation motion of the whole team (`presolve_load`).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ import jax.numpy as jnp
 from jaxadmm.core import ilqr, loop
 from jaxadmm.core.status import Status, counts
 from jaxadmm.team import model as tm
+from jaxadmm.team import sensitivity as sens
 from jaxadmm.team.copies import extend_controls, model_controls
 from jaxadmm.team.duals import (
     Duals,
@@ -76,6 +78,11 @@ class Settings(NamedTuple):
     before the schedule changes them (see the module docstring).
     Adaptive penalty (schedule "adaptive"): if primal > balance·dual·scale, μ ← μ·adapt_factor;
     if dual > balance·primal·scale, μ ← μ/adapt_factor; at most max_penalty_changes times.
+    Sensitivity coordination (`sensitivity.py`; only with coordination "sensitivity"): the
+    proximal weight s₀ = sensitivity_weight, the load's sensitivity in the agents' objectives
+    from outer iteration sensitivity_start on, the geometric growth sensitivity_penalty_scaling
+    instead of penalty_scaling; back to the iterate of the start and plain ADMM when the max
+    violation exceeds sensitivity_fallback times its lowest value (`Guard`).
     """
 
     constraint_tolerance: Any = 1e-4
@@ -92,6 +99,10 @@ class Settings(NamedTuple):
     balance: Any = 10.0
     adapt_factor: Any = 2.0
     max_penalty_changes: Any = 20
+    sensitivity_weight: Any = 0.3
+    sensitivity_start: Any = 40
+    sensitivity_penalty_scaling: Any = 1.05
+    sensitivity_fallback: Any = 100.0
 
 
 class History(NamedTuple):
@@ -118,7 +129,9 @@ class Solution(NamedTuple):
     outer_iterations: (), lam, mu: final Duals, history: History, iterates: (XL (K, N, nxL),
     XA (K, b, N, nx)) per outer iteration when stored (zero past the end), else None,
     presolve_status: () the presolve's `Status` (CONVERGED without one), dual_scale: () the
-    scale of the dual stop test at the returned multipliers (`duals.dual_scale`)."""
+    scale of the dual stop test at the returned multipliers (`duals.dual_scale`), fallback: ()
+    int32 the outer iteration at which the sensitivity coordination fell back to plain ADMM
+    (−1: it did not, or no coordination; `Guard`)."""
 
     XL: jax.Array
     UL: jax.Array
@@ -137,6 +150,18 @@ class Solution(NamedTuple):
     iterates: Any
     presolve_status: jax.Array
     dual_scale: jax.Array
+    fallback: jax.Array
+
+
+class Guard(NamedTuple):
+    """The fallback of coordination "sensitivity" (`sensitivity.py`): saved: (XL, UL, XA, UA,
+    lam, mu, primal, dual) the iterate at the start of outer iteration sensitivity_start (the
+    first with the load's sensitivity), lowest: () the lowest max violation after an outer
+    iteration so far, at: () int32 the outer iteration that fell back (−1: none yet)."""
+
+    saved: tuple
+    lowest: jax.Array
+    at: jax.Array
 
 
 class Iterate(NamedTuple):
@@ -144,7 +169,8 @@ class Iterate(NamedTuple):
     UA: (b, N-1, nu(+w)) (ADMM controls, copies included), the Duals lam and mu, primal,
     dual: () the residuals after the latest outer iteration (before the first: max violation
     of the initial trajectories, ∞), changes: () int32 adaptive penalty changes so far,
-    presolve_status: () int32 the presolve's `Status` (CONVERGED without a presolve)."""
+    presolve_status: () int32 the presolve's `Status` (CONVERGED without a presolve), guard:
+    `Guard` with coordination "sensitivity", else None."""
 
     XL: jax.Array
     UL: jax.Array
@@ -156,6 +182,7 @@ class Iterate(NamedTuple):
     dual: jax.Array
     changes: jax.Array
     presolve_status: jax.Array
+    guard: Any = None
 
 
 class Trace(NamedTuple):
@@ -190,6 +217,7 @@ def init(
     X0=None,
     presolve: bool | str = False,
     duals=None,
+    coordination: str = "none",
 ) -> State:
     """The state before the first outer iteration, from the initial controls UL0: (N-1, nuL),
     UA0: (b, N-1, nu).
@@ -202,6 +230,7 @@ def init(
     costs, `TeamCarried`). max_outer_iterations (static) sizes the histories.
     duals: None (multipliers 0, the initial penalties of `settings`) or (lam, mu): `Duals` to
     start from (a warm start: `receding.shift_duals` of an earlier plan's).
+    coordination (static): that of `step` ("sensitivity" carries its `Guard`).
     """
     presolve = {False: "none", True: "load"}.get(presolve, presolve)
     if presolve not in PRESOLVES:
@@ -232,6 +261,11 @@ def init(
     iterates = None
     if store_iterates:
         iterates = loop.buffers((XL0, XA0), max_outer_iterations, fill=0.0)
+    primal0, dual0 = max_violation(c0), jnp.asarray(jnp.inf, dtype)
+    guard = None
+    if coordination == "sensitivity":
+        saved = (XL0, UL0, XA0, UA0, lam0, mu0, primal0, dual0)
+        guard = Guard(saved, jnp.asarray(jnp.inf, dtype), jnp.int32(-1))
     state = Iterate(
         XL0,
         UL0,
@@ -239,10 +273,11 @@ def init(
         UA0,
         lam0,
         mu0,
-        max_violation(c0),
-        jnp.asarray(jnp.inf, dtype),
+        primal0,
+        dual0,
         jnp.int32(0),
         jnp.asarray(presolve_status, jnp.int32),
+        guard,
     )
     return State(*loop.init(state, Trace(history, iterates)))
 
@@ -253,13 +288,67 @@ def running(s: State):
     return loop.running(s)
 
 
+def _coordinated(team, data, settings, args, mesh, s, i):
+    """The load's and the agents' solves of one load-first outer iteration with the
+    sensitivity terms (`sensitivity.py`). -> (L, A) ilqr.Solutions."""
+    n, b = team.dim, team.num_agents
+    off = s.guard.at >= 0  # fallen back: plain ADMM's subproblems (both terms zero)
+    w = sens.proximal_weight(settings.sensitivity_weight, max_abs(s.mu), settings.penalty_initial)
+    w = jnp.where(off, 0.0, w)
+    zero = jnp.zeros_like(s.XL[:, :n])
+    L = solve_load(
+        team,
+        data,
+        s.XA,
+        s.UA,
+        s.lam,
+        s.mu,
+        s.UL,
+        *args,
+        problem=sens.ProximalLoad(team),
+        extra=(zero, s.XL[:, :n], w),
+    )
+    G = sens.load_sensitivity(team, data, s.XA, s.UA, s.lam, s.mu, L.U)
+    G = G * ((i >= settings.sensitivity_start) & ~off).astype(G.dtype)
+    extra = (G, s.XA[:, :, :n], jnp.full((b,), w))
+    A = solve_agents(
+        team,
+        data,
+        L.X,
+        L.U,
+        s.XA,
+        s.lam,
+        s.mu,
+        s.UA,
+        *args,
+        mesh=mesh,
+        problem=sens.CoordinatedAgent(team),
+        extra=extra,
+    )
+    return L, A
+
+
 def _outer(
-    team, data, settings, order, schedule, inner_max_iterations, progress, store, mesh, s, i
+    team,
+    data,
+    settings,
+    order,
+    schedule,
+    inner_max_iterations,
+    progress,
+    store,
+    mesh,
+    coordination,
+    s,
+    i,
 ):
     """One outer iteration from the iterate s (i: outer iterations done) -> `loop.Step`."""
     cap = jnp.where(i == 0, settings.inner_first_iterations, settings.inner_iterations)
     args = (settings, cap, inner_max_iterations)
-    if order == "load_first":
+    if coordination == "sensitivity":
+        L, A = _coordinated(team, data, settings, args, mesh, s, i)
+        c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
+    elif order == "load_first":
         L = solve_load(team, data, s.XA, s.UA, s.lam, s.mu, s.UL, *args)
         A = solve_agents(team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh)
         c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
@@ -274,6 +363,9 @@ def _outer(
     lam_scale = dual_scale(lam)
     if schedule == "geometric":
         factor = settings.penalty_scaling
+        if coordination == "sensitivity":
+            coordinated = s.guard.at < 0
+            factor = jnp.where(coordinated, settings.sensitivity_penalty_scaling, factor)
         changes = s.changes
     else:
         allowed = s.changes < settings.max_penalty_changes
@@ -318,8 +410,32 @@ def _outer(
     )
     if progress:
         jax.debug.callback(progress, i, primal, dual, cost, penalty, L.X, A.X)
-    new = Iterate(L.X, L.U, A.X, A.U, lam, mu, primal, dual, changes, s.presolve_status)
+    new = Iterate(L.X, L.U, A.X, A.U, lam, mu, primal, dual, changes, s.presolve_status, s.guard)
+    if coordination == "sensitivity":
+        new, fell_back = _guarded(settings, s, new, i)
+        done = done & ~fell_back
     return loop.Step(new, record, converged=done, finite=finite)
+
+
+def _guarded(settings, s, new, i):
+    """The fallback of coordination "sensitivity" (`Guard`) after one outer iteration from s
+    to new (i: outer iterations done before it). -> (the iterate to go on from, () bool
+    whether it fell back in this iteration)."""
+    g = s.guard
+    fields = lambda x: (x.XL, x.UL, x.XA, x.UA, x.lam, x.mu, x.primal, x.dual)
+    pick = lambda c, a, b: jax.tree.map(lambda u, v: jnp.where(c, u, v), a, b)
+    saved = pick(i == settings.sensitivity_start, fields(s), g.saved)
+    fell_back = (
+        (i >= settings.sensitivity_start)
+        & (g.at < 0)
+        & (new.primal > settings.sensitivity_fallback * g.lowest)
+    )
+    XL, UL, XA, UA, lam, mu, primal, dual = pick(fell_back, saved, fields(new))
+    guard = Guard(saved, jnp.minimum(g.lowest, new.primal), jnp.where(fell_back, i, g.at))
+    new = new._replace(
+        XL=XL, UL=UL, XA=XA, UA=UA, lam=lam, mu=mu, primal=primal, dual=dual, guard=guard
+    )
+    return new, fell_back
 
 
 def _check_progress(progress):
@@ -337,6 +453,7 @@ def step(
     inner_max_iterations: int = 100,
     progress: Callable | None = None,
     agent_mesh=None,
+    coordination: str = "none",
 ) -> State:
     """One outer iteration (the module docstring): both blocks, multipliers, penalties,
     residuals, stop test, history. A non-finite iteration keeps the previous iterate, records
@@ -346,8 +463,13 @@ def step(
     called on the host (NumPy arguments) after the iteration, whatever its outcome.
     agent_mesh: None, or a 1-D Mesh ("agents",) over which the agents' subproblems are
     spread (`subproblems.solve_agents`).
+    coordination: "none" (ADMM's subproblems) or "sensitivity" (the tension model without
+    copies, order "load_first": `sensitivity.py`).
     """
     _check_progress(progress)
+    sens.check(team, coordination, order)
+    if (coordination == "sensitivity") != (s.state.guard is not None):
+        raise ValueError(f"step: coordination {coordination!r} needs a state from `init` with it")
     store = s.history.iterates is not None
     body = functools.partial(
         _outer,
@@ -360,6 +482,7 @@ def step(
         progress,
         store,
         agent_mesh,
+        coordination,
     )
     return loop.advance(body, s)
 
@@ -394,6 +517,7 @@ def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
         s.history.iterates,
         x.presolve_status,
         dual_scale(x.lam),
+        jnp.int32(-1) if x.guard is None else x.guard.at,
     )
 
 
@@ -409,6 +533,7 @@ def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
         "progress",
         "presolve",
         "agent_mesh",
+        "coordination",
     ),
 )
 def solve(
@@ -427,17 +552,29 @@ def solve(
     presolve: bool | str = False,
     agent_mesh=None,
     duals=None,
+    coordination: str = "none",
 ) -> Solution:
     """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu): `init`, then `step`
     in one `lax.while_loop` while `running`, then `finish` (X0, presolve: see `init`).
 
     progress (static; hashable, compared by identity for a function): None, or the host
-    callback of `step`, compiled in only when given. agent_mesh (static): see `step`.
-    duals: see `init`.
+    callback of `step`, compiled in only when given. agent_mesh, coordination (static): see
+    `step`. duals: see `init`.
     """
     _check_progress(progress)
+    sens.check(team, coordination, order)
     s = init(
-        team, data, UL0, UA0, settings, max_outer_iterations, store_iterates, X0, presolve, duals
+        team,
+        data,
+        UL0,
+        UA0,
+        settings,
+        max_outer_iterations,
+        store_iterates,
+        X0,
+        presolve,
+        duals,
+        coordination,
     )
     body = functools.partial(
         step,
@@ -449,5 +586,6 @@ def solve(
         inner_max_iterations=inner_max_iterations,
         progress=progress,
         agent_mesh=agent_mesh,
+        coordination=coordination,
     )
     return finish(team, data, jax.lax.while_loop(running, body, s))

@@ -200,15 +200,32 @@ AGENT_AXIS = "agents"
 
 
 def solve_agents(
-    team, data, XL, UL, XA, lam, mu, UA, settings, cap, inner_max_iterations, mesh=None
+    team,
+    data,
+    XL,
+    UL,
+    XA,
+    lam,
+    mu,
+    UA,
+    settings,
+    cap,
+    inner_max_iterations,
+    mesh=None,
+    problem=None,
+    extra=(),
 ):
     """All agent subproblems as one vmapped iLQR call (XA: the agents' previous trajectories,
     seen by the separation constraints). -> ilqr.Solution with a leading b.
 
+    problem, extra: None and () (`AgentSubproblem` on `AgentData`), or a variant of it whose
+    data is (AgentData, *extra), every leaf of extra with the leading b
+    (`sensitivity.CoordinatedAgent`).
+
     mesh: None, or a 1-D `jax.sharding.Mesh` with axis `AGENT_AXIS` ("agents") over D devices
     (b a multiple of D): each device solves its b/D agents (`jax.shard_map`, no collective
     inside, so a device's iLQR loops stop when its own agents' do)."""
-    problem = AgentSubproblem(team)
+    problem = AgentSubproblem(team) if problem is None else problem
 
     def one(d, x0, U0):
         return ilqr.solve(problem, d, x0, U0, settings.inner, inner_max_iterations, cap)
@@ -222,12 +239,16 @@ def solve_agents(
         whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
         pin = lambda tree: jax.lax.with_sharding_constraint(tree, whole)
         agents = lambda *a: pin(sharded(*pin(a)))
-    return agents(_agent_data(team, data, XL, UL, XA, lam, mu), data.x0_agents, UA)
+    d = _agent_data(team, data, XL, UL, XA, lam, mu)
+    return agents((d, *extra) if extra else d, data.x0_agents, UA)
 
 
-def solve_load(team, data, XA, UA, lam, mu, UL, settings, cap, inner_max_iterations):
-    """The load subproblem. -> ilqr.Solution."""
+def solve_load(
+    team, data, XA, UA, lam, mu, UL, settings, cap, inner_max_iterations, problem=None, extra=()
+):
+    """The load subproblem. -> ilqr.Solution. problem, extra: None and () (`LoadSubproblem`
+    on `LoadData`), or a variant whose data is (LoadData, *extra)."""
     d = LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
-    return ilqr.solve(
-        LoadSubproblem(team), d, data.x0_load, UL, settings.inner, inner_max_iterations, cap
-    )
+    problem = LoadSubproblem(team) if problem is None else problem
+    d = (d, *extra) if extra else d
+    return ilqr.solve(problem, d, data.x0_load, UL, settings.inner, inner_max_iterations, cap)

@@ -94,9 +94,13 @@ def _lane_pieces(team, static: tuple):
         max_outer_iterations=st["max_outer_iterations"],
         store_iterates=st["store_iterates"],
         presolve=st["presolve"],
+        coordination=st["coordination"],
     )
     step_kw = dict(
-        order=st["order"], schedule=st["schedule"], inner_max_iterations=st["inner_max_iterations"]
+        order=st["order"],
+        schedule=st["schedule"],
+        inner_max_iterations=st["inner_max_iterations"],
+        coordination=st["coordination"],
     )
 
     def start(data, UL0, UA0, settings):
