@@ -15,6 +15,12 @@ per knot (`LinearProx`). The weight follows the largest penalty, s = s₀ μ_max
 linear term starts after `Settings.sensitivity_start` outer iterations, the proximal term
 from the first. At a fixed point r = r̄ the proximal term vanishes and the agents'
 stationarity includes the load's sensitivity.
+
+Fallback (`admm.Guard`): the first-order term carries no curvature of the load's response, so
+on some teams the iteration diverges once it starts. When, from the start on, the max
+violation exceeds `Settings.sensitivity_fallback` times its lowest value so far, ADMM returns
+to the iterate it had at the start and goes on without the coordination (plain ADMM, its own
+penalty growth); the Solution records the outer iteration at which it did.
 """
 
 from __future__ import annotations
