@@ -186,6 +186,8 @@ def run(config, on=True, s0=0.3, phi=1.05, start=0, beta=1.0, terms="both", max_
         if team.cable_model != "tension" or team.position_copies:
             raise ValueError("the sensitivities replace the tension model's position copies")
         settings = solver.admm_settings(config)._replace(penalty_scaling=phi)
+        if on:  # the coordination's own first penalty, as in the package
+            settings = settings._replace(penalty_initial=settings.sensitivity_penalty_initial)
         max_outer = max_outer or config.solver["max_outer_iterations"]
         state = admm.init(
             team, data, guess.UL, guess.UA, settings, presolve=solver.presolve_mode(config)

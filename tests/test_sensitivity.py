@@ -116,11 +116,27 @@ def test_auto_turns_it_on_only_for_the_tension_model_without_copies():
         (["solver.sensitivity_weight=0"], "solver.sensitivity_weight"),
         (["solver.sensitivity_start=-1"], "solver.sensitivity_start"),
         (["solver.sensitivity_penalty_scaling=0.9"], "solver.sensitivity_penalty_scaling"),
+        (["solver.sensitivity_penalty_initial=0"], "solver.sensitivity_penalty_initial"),
     ],
 )
 def test_bad_coordination_settings_name_the_field(overrides, match):
     with pytest.raises(jaxadmm.ConfigError, match=match):
         tension_team(overrides)
+
+
+def test_the_coordination_starts_from_its_own_initial_penalties():
+    config, team, data, guess = tension_team(["solver.sensitivity_penalty_initial=0.004"])
+    settings = solver.admm_settings(config)
+    ratio = float(settings.newton_penalty_ratio)
+    for coordination, mu0 in (("sensitivity", 0.004), ("none", float(settings.penalty_initial))):
+        mu = admm.init(team, data, guess.UL, guess.UA, settings, coordination=coordination)
+        mu = mu.state.mu
+        # the Newton rows (all stage columns but the last, the distance) at ratio·μ₀
+        np.testing.assert_allclose(mu.eq.stage[..., :-1], mu0 * ratio, rtol=1e-15)
+        np.testing.assert_allclose(mu.eq.stage[..., -1], mu0, rtol=1e-15)
+        for leaf in jax.tree.leaves(mu.ineq):
+            np.testing.assert_allclose(leaf, mu0, rtol=1e-15)
+    assert mu0 != 0.004  # the two settings differ, so the test tells them apart
 
 
 def test_parallel_admm_refuses_an_explicit_sensitivity_coordination():

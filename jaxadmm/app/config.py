@@ -218,6 +218,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
             doc="coordination 'sensitivity': proximal weight at the initial penalty (it "
             "grows with the largest penalty)",
         ),
+        "sensitivity_penalty_initial": F(
+            "float",
+            3e-3,
+            **POS,
+            doc="coordination 'sensitivity': the initial penalty, in place of penalty_initial "
+            "(the Newton rows at newton_penalty_ratio of it)",
+        ),
         "sensitivity_start": F(
             "int",
             40,

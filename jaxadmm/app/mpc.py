@@ -193,8 +193,9 @@ def replan_function(team: tm.Team, static: tuple, K: int, warm: bool):
             UL0, UA0 = receding.shift_controls(UL, UA, shift, K)
             XL0, XA0 = receding.shift_states(XL, XA, shift, K)
             X0 = (XL0.at[0].set(d.x0_load), XA0.at[:, 0].set(d.x0_agents))
+            floor = admm.initial_penalty(settings, st.get("coordination", "none"))
             mu = jax.tree.map(
-                lambda m: jnp.maximum(m * mu_scale, settings.penalty_initial),
+                lambda m: jnp.maximum(m * mu_scale, floor),
                 receding.shift_duals(mu, shift, K),
             )
             duals = (receding.shift_duals(lam, shift, K), mu)

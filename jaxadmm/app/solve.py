@@ -96,6 +96,7 @@ def admm_settings(config: Config) -> admm.Settings:
         inner=ilqr.Settings(cost_tolerance=s["inner_cost_tolerance"]),
         inner_iterations=s["inner_max_iterations"],
         inner_first_iterations=s["inner_first_max_iterations"] or s["inner_max_iterations"],
+        sensitivity_penalty_initial=s["sensitivity_penalty_initial"],
         sensitivity_weight=s["sensitivity_weight"],
         sensitivity_start=s["sensitivity_start"],
         sensitivity_penalty_scaling=s["sensitivity_penalty_scaling"],

@@ -79,9 +79,10 @@ class Settings(NamedTuple):
     Adaptive penalty (schedule "adaptive"): if primal > balance·dual·scale, μ ← μ·adapt_factor;
     if dual > balance·primal·scale, μ ← μ/adapt_factor; at most max_penalty_changes times.
     Sensitivity coordination (`sensitivity.py`; only with coordination "sensitivity"): the
-    proximal weight s₀ = sensitivity_weight, the load's sensitivity in the agents' objectives
-    from outer iteration sensitivity_start on, the geometric growth sensitivity_penalty_scaling
-    instead of penalty_scaling; back to the iterate of the start and plain ADMM when the max
+    initial penalty sensitivity_penalty_initial instead of penalty_initial (`initial_penalty`),
+    the proximal weight s₀ = sensitivity_weight, the load's sensitivity in the agents'
+    objectives from outer iteration sensitivity_start on, the geometric growth
+    sensitivity_penalty_scaling instead of penalty_scaling; back to the iterate of the start and plain ADMM when the max
     violation exceeds sensitivity_fallback times its lowest value (`Guard`).
     """
 
@@ -99,6 +100,7 @@ class Settings(NamedTuple):
     balance: Any = 10.0
     adapt_factor: Any = 2.0
     max_penalty_changes: Any = 20
+    sensitivity_penalty_initial: Any = 3e-3
     sensitivity_weight: Any = 0.3
     sensitivity_start: Any = 40
     sensitivity_penalty_scaling: Any = 1.05
@@ -206,6 +208,14 @@ class State(loop.Loop):
         return self.iteration
 
 
+def initial_penalty(settings: Settings, coordination: str = "none"):
+    """μ₀ of every row but the Newton rows (those get μ₀·newton_penalty_ratio): penalty_initial,
+    or sensitivity_penalty_initial under coordination "sensitivity" (static). -> ()."""
+    if coordination == "sensitivity":
+        return settings.sensitivity_penalty_initial
+    return settings.penalty_initial
+
+
 def init(
     team: tm.Team,
     data: tm.TeamData,
@@ -243,7 +253,7 @@ def init(
     c0 = constraint_values(team, data, XL0, UL0, XA0, UA0)
     dtype = XL0.dtype
     lam0 = jax.tree.map(jnp.zeros_like, c0)
-    mu0 = jax.tree.map(lambda a: jnp.full_like(a, settings.penalty_initial), c0)
+    mu0 = jax.tree.map(lambda a: jnp.full_like(a, initial_penalty(settings, coordination)), c0)
     stage = mu0.eq.stage  # the last column: distance; the others: the Newton rows
     stage = stage.at[..., :-1].set(stage[..., :-1] * settings.newton_penalty_ratio)
     mu0 = mu0._replace(eq=mu0.eq._replace(stage=stage))
@@ -293,7 +303,8 @@ def _coordinated(team, data, settings, args, mesh, s, i):
     sensitivity terms (`sensitivity.py`). -> (L, A) ilqr.Solutions."""
     n, b = team.dim, team.num_agents
     off = s.guard.at >= 0  # fallen back: plain ADMM's subproblems (both terms zero)
-    w = sens.proximal_weight(settings.sensitivity_weight, max_abs(s.mu), settings.penalty_initial)
+    mu0 = initial_penalty(settings, "sensitivity")
+    w = sens.proximal_weight(settings.sensitivity_weight, max_abs(s.mu), mu0)
     w = jnp.where(off, 0.0, w)
     zero = jnp.zeros_like(s.XL[:, :n])
     L = solve_load(
