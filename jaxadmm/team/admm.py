@@ -82,8 +82,9 @@ class Settings(NamedTuple):
     initial penalty sensitivity_penalty_initial instead of penalty_initial (`initial_penalty`),
     the proximal weight s₀ = sensitivity_weight, the load's sensitivity in the agents'
     objectives from outer iteration sensitivity_start on, the geometric growth
-    sensitivity_penalty_scaling instead of penalty_scaling; back to the iterate of the start and plain ADMM when the max
-    violation exceeds sensitivity_fallback times its lowest value (`Guard`).
+    sensitivity_penalty_scaling instead of penalty_scaling; back to the iterate of the start
+    and plain ADMM when the max violation exceeds sensitivity_fallback times its lowest value
+    (`Guard`).
     """
 
     constraint_tolerance: Any = 1e-4
