@@ -61,7 +61,6 @@ from jaxadmm.team.duals import (
 from jaxadmm.team.sensitivity import (
     CoordinatedAgent,
     InputsInDynamics,
-    LoadWithInputs,
     ProximalLoad,
     load_sensitivity,
 )
@@ -86,15 +85,6 @@ class AgentWithInputs(InputsInDynamics, sub.AgentSubproblem):
         t, (base, WL) = self.team, d
         u, p = v[: t.agent.nu], base.body.params
         return integrators.discrete_step(t.agent, t.integrator, p, x, u, WL[k], base.body.dt)
-
-
-def load_objective(team, data, XA, UA, lam, mu, UL, W):
-    """J_L(W): the load's AL objective along the rollout of UL: (N-1, nuL) with the agents'
-    positions W: (b, N, d) in its dynamics. -> ()."""
-    base = sub.LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
-    P = LoadWithInputs(team)
-    X = ilqr.rollout(P, (base, W), data.x0_load, UL)
-    return ilqr.objective(P, (base, W), X, UL)
 
 
 def agents_sensitivity(team, data, XL, UL, XA_prev, lam, mu, UA):

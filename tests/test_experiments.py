@@ -217,7 +217,7 @@ def test_sensitivity_admm_quick():
     from jaxadmm.app import build
     from jaxadmm.app import solve as solver
     from jaxadmm.core import ilqr
-    from jaxadmm.team import admm, subproblems
+    from jaxadmm.team import admm, sensitivity, subproblems
 
     rows = sa.main(["--quick", "--terms", "agents"])
     assert [r["outer"] for r in rows] == [sa.QUICK_OUTER] * 3
@@ -255,7 +255,7 @@ def test_sensitivity_admm_quick():
         g = sa.load_sensitivity(team, data, XA, UA, lam, mu, UL)
         h = sa.agents_sensitivity(team, data, XL, UL, XA, lam, mu, UA)
         W, WL, eps = XA[:, :, : team.dim], XL[:, : team.dim], 1e-6
-        JL = lambda W: sa.load_objective(team, data, XA, UA, lam, mu, UL, W)
+        JL = lambda W: sensitivity.load_objective(team, data, XA, UA, lam, mu, UL, W)
         ad = subproblems._agent_data(team, data, XL, UL, XA, lam, mu)
         P = sa.AgentWithInputs(team)
 

@@ -584,8 +584,7 @@ class Config:
             return "none"
         if s["coordination"] != "auto":
             return s["coordination"]
-        plain = p["cable_model"] != "tension" or s["position_copies"]
-        return "none" if plain else "sensitivity"
+        return "sensitivity" if _sensitivity_applies(p, s) else "none"
 
     @property
     def taut_cables(self) -> bool:
@@ -834,6 +833,12 @@ def _apply_preset(given: dict, c: dict):
             fm[key] = value
 
 
+def _sensitivity_applies(problem: dict, solver: dict) -> bool:
+    """Whether the sensitivity coordination applies: the tension model without position
+    copies (`jaxadmm/team/sensitivity.py`)."""
+    return problem["cable_model"] == "tension" and not solver["position_copies"]
+
+
 def _check_consistency(source, c):
     p, fm, ag, lo = c["problem"], c["formation"], c["agent"], c["load"]
     d, b = p["dim"], p["num_agents"]
@@ -969,15 +974,12 @@ def _check_consistency(source, c):
     s = c["solver"]
     if s["inner_first_max_iterations"] > 0 and s["inner_first_max_iterations"] < 1:
         _fail(source, "solver.inner_first_max_iterations", "must be 0 or >= 1")
-    if s["coordination"] == "sensitivity":
-        copies = s["position_copies"] and c["problem"]["cable_model"] == "tension"
-        if c["problem"]["cable_model"] != "tension" or copies:
-            _fail(
-                source,
-                "solver.coordination",
-                "'sensitivity' needs problem.cable_model = \"tension\" without "
-                "solver.position_copies",
-            )
+    if s["coordination"] == "sensitivity" and not _sensitivity_applies(c["problem"], s):
+        _fail(
+            source,
+            "solver.coordination",
+            "'sensitivity' needs problem.cable_model = \"tension\" without solver.position_copies",
+        )
     _check_constraints(source, c)
     _check_batch(source, c)
 

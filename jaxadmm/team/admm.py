@@ -304,8 +304,9 @@ def _coordinated(team, data, settings, args, mesh, s, i):
     sensitivity terms (`sensitivity.py`). -> (L, A) ilqr.Solutions."""
     n, b = team.dim, team.num_agents
     off = s.guard.at >= 0  # fallen back: plain ADMM's subproblems (both terms zero)
-    mu0 = initial_penalty(settings, "sensitivity")
-    w = sens.proximal_weight(settings.sensitivity_weight, max_abs(s.mu), mu0)
+    w = sens.proximal_weight(
+        settings.sensitivity_weight, max_abs(s.mu), settings.sensitivity_penalty_initial
+    )
     w = jnp.where(off, 0.0, w)
     zero = jnp.zeros_like(s.XL[:, :n])
     L = solve_load(

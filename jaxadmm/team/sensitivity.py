@@ -117,14 +117,18 @@ class LoadWithInputs(InputsInDynamics, LoadSubproblem):
         )
 
 
-def load_sensitivity(team: tm.Team, data: tm.TeamData, XA, UA, lam, mu, UL):
-    """g = ∂J_L/∂W at W = the agents' positions of XA: (b, N, nx), J_L the load's AL objective
-    along the rollout of its controls UL: (N-1, nuL) (rows against XA, UA). -> (b, N, d)."""
+def load_objective(team: tm.Team, data: tm.TeamData, XA, UA, lam, mu, UL, W):
+    """J_L(W): the load's AL objective (without its constant) along the rollout of its controls
+    UL: (N-1, nuL) with the agents' positions W: (b, N, d) in its dynamics (rows against XA,
+    UA). -> ()."""
     base = LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
     problem = LoadWithInputs(team)
+    X = ilqr.rollout(problem, (base, W), data.x0_load, UL)
+    return ilqr.objective(problem, (base, W), X, UL)
 
-    def objective(W):
-        X = ilqr.rollout(problem, (base, W), data.x0_load, UL)
-        return ilqr.objective(problem, (base, W), X, UL)
 
-    return jax.grad(objective)(XA[:, :, : team.dim])
+def load_sensitivity(team: tm.Team, data: tm.TeamData, XA, UA, lam, mu, UL):
+    """g = ∂J_L/∂W at W = the agents' positions of XA: (b, N, nx) (`load_objective`).
+    -> (b, N, d)."""
+    J = lambda W: load_objective(team, data, XA, UA, lam, mu, UL, W)
+    return jax.grad(J)(XA[:, :, : team.dim])
