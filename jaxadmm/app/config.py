@@ -248,6 +248,31 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "value, ADMM goes back to its iterate at sensitivity_start and on without the "
             "coordination (summary.json: coordination_fallback)",
         ),
+        "anderson_memory": F(
+            "int",
+            0,
+            low=0,
+            high=50,
+            doc="ADMM: memory of the safeguarded Anderson acceleration of the outer iteration "
+            "(0: off); it applies where the coordination is 'none' (the sensitivity "
+            "coordination runs without it)",
+        ),
+        "anderson_start": F(
+            "int",
+            20,
+            low=0,
+            high=100000,
+            doc="ADMM: the first outer iteration whose successor starts from an extrapolated "
+            "point (with anderson_memory > 0)",
+        ),
+        "anderson_guard": F(
+            "float",
+            1.5,
+            low=1.0,
+            doc="ADMM: an extrapolated point is kept when the outer iteration from it ends with "
+            "a fixed-point residual and max |c| at most this many times those of the plain "
+            "iterate before it; otherwise ADMM goes back to that iterate",
+        ),
         "max_rounds": F(
             "int",
             3,

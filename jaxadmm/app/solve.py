@@ -101,6 +101,8 @@ def admm_settings(config: Config) -> admm.Settings:
         sensitivity_start=s["sensitivity_start"],
         sensitivity_penalty_scaling=s["sensitivity_penalty_scaling"],
         sensitivity_fallback=s["sensitivity_fallback"],
+        anderson_start=s["anderson_start"],
+        anderson_guard=s["anderson_guard"],
     )
 
 
@@ -139,8 +141,10 @@ def agent_mesh(config: Config):
 
 def admm_static(config: Config, method: str, progress: Callable | None = None) -> dict:
     """The static (compile-time) arguments of `admm.solve` for `config` and `method`, but the
-    agents' mesh (`agent_mesh`); progress: None or the host callback of `admm.step`."""
+    agents' mesh (`agent_mesh`); progress: None or the host callback of `admm.step`. The
+    Anderson memory is solver.anderson_memory where the coordination is "none", else 0."""
     s = config.solver
+    coordination = config.coordination(method)
     return dict(
         order="load_first" if method == "admm" else "agents_first",
         schedule=s["penalty_schedule"],
@@ -149,7 +153,8 @@ def admm_static(config: Config, method: str, progress: Callable | None = None) -
         store_iterates=s["store_iterates"],
         progress=progress,
         presolve=presolve_mode(config),
-        coordination=config.coordination(method),
+        coordination=coordination,
+        anderson_memory=s["anderson_memory"] if coordination == "none" else 0,
     )
 
 

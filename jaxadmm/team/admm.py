@@ -35,6 +35,13 @@ the same augmented Lagrangian, in that body's subproblem only. For the tension m
 "sensitivity" gives the agents the load's sensitivity to their positions (`sensitivity.py`).
 `presolve="load"` starts from the load solved alone, `presolve="team"` from the best
 rigid-formation motion of the whole team (`presolve_load`).
+
+Acceleration (`init`'s anderson_memory > 0, coordination "none"): the outer iteration is a
+fixed-point map x ↦ f(x) of x = (the second block's trajectories, λ); from outer iteration
+anderson_start on, the next one starts from the Anderson extrapolation of the latest points
+(`anderson.py`), kept only while the outer iterations from extrapolated points do not do worse
+than the plain iterates before them (`_accelerated`). Stops are judged at the outer
+iterations' own results, never at an extrapolated point.
 """
 
 from __future__ import annotations
@@ -45,9 +52,11 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
 
 from jaxadmm.core import ilqr, loop
 from jaxadmm.core.status import Status, counts
+from jaxadmm.team import anderson
 from jaxadmm.team import model as tm
 from jaxadmm.team import sensitivity as sens
 from jaxadmm.team.copies import extend_controls, model_controls
@@ -106,6 +115,8 @@ class Settings(NamedTuple):
     sensitivity_start: Any = 40
     sensitivity_penalty_scaling: Any = 1.05
     sensitivity_fallback: Any = 100.0
+    anderson_start: Any = 20
+    anderson_guard: Any = 1.5
 
 
 class History(NamedTuple):
@@ -167,13 +178,29 @@ class Guard(NamedTuple):
     at: jax.Array
 
 
+class Accel(NamedTuple):
+    """The safeguarded Anderson acceleration of the outer iteration (`_accelerated`):
+    memory: `anderson.Memory` of the points x = (the second block's trajectories, λ)
+    flattened, fallback: (XL, UL, XA, UA, lam, primal, dual) the plain iterate to go back to
+    when an extrapolated point is rejected, residual: () ‖f(x) − x‖₂ of the point before the
+    current one, extrapolated: () bool whether the current iterate is an extrapolated point,
+    cap: () int32 the outer iteration cap (the last outer iteration never extrapolates)."""
+
+    memory: anderson.Memory
+    fallback: tuple
+    residual: jax.Array
+    extrapolated: jax.Array
+    cap: jax.Array
+
+
 class Iterate(NamedTuple):
     """The ADMM iterate: the trajectories XL: (N, nxL), UL: (N-1, nuL(+b·w)), XA: (b, N, nx),
     UA: (b, N-1, nu(+w)) (ADMM controls, copies included), the Duals lam and mu, primal,
     dual: () the residuals after the latest outer iteration (before the first: max violation
     of the initial trajectories, ∞), changes: () int32 adaptive penalty changes so far,
     presolve_status: () int32 the presolve's `Status` (CONVERGED without a presolve), guard:
-    `Guard` with coordination "sensitivity", else None."""
+    `Guard` with coordination "sensitivity", else None; accel: `Accel` with Anderson
+    acceleration (`init`'s anderson_memory), else None."""
 
     XL: jax.Array
     UL: jax.Array
@@ -186,6 +213,7 @@ class Iterate(NamedTuple):
     changes: jax.Array
     presolve_status: jax.Array
     guard: Any = None
+    accel: Any = None
 
 
 class Trace(NamedTuple):
@@ -229,6 +257,7 @@ def init(
     presolve: bool | str = False,
     duals=None,
     coordination: str = "none",
+    anderson_memory: int = 0,
 ) -> State:
     """The state before the first outer iteration, from the initial controls UL0: (N-1, nuL),
     UA0: (b, N-1, nu).
@@ -242,7 +271,14 @@ def init(
     duals: None (multipliers 0, the initial penalties of `settings`) or (lam, mu): `Duals` to
     start from (a warm start: `receding.shift_duals` of an earlier plan's).
     coordination (static): that of `step` ("sensitivity" carries its `Guard`).
+    anderson_memory (static): 0 (plain ADMM) or m ≥ 1, the memory of the Anderson
+    acceleration (`Accel`; coordination "none" only). The order the state is stepped with
+    must stay that of the first `step` (it fixes which block's trajectories are accelerated).
     """
+    if anderson_memory and coordination != "none":
+        raise ValueError(f"anderson_memory: needs coordination 'none', got {coordination!r}")
+    if anderson_memory < 0:
+        raise ValueError(f"anderson_memory: must be >= 0, got {anderson_memory}")
     presolve = {False: "none", True: "load"}.get(presolve, presolve)
     if presolve not in PRESOLVES:
         raise ValueError(f"presolve: must be one of {PRESOLVES}; got {presolve!r}")
@@ -290,6 +326,17 @@ def init(
         jnp.asarray(presolve_status, jnp.int32),
         guard,
     )
+    if anderson_memory:
+        # the memory fits either order's point (`_point` pads the smaller one with zeros)
+        n = max(_point("load_first", state, 0)[0].size, _point("agents_first", state, 0)[0].size)
+        accel = Accel(
+            anderson.init(anderson_memory, n, dtype),
+            _fields(state),
+            jnp.asarray(jnp.inf, dtype),
+            jnp.asarray(False),
+            jnp.int32(max_outer_iterations),
+        )
+        state = state._replace(accel=accel)
     return State(*loop.init(state, Trace(history, iterates)))
 
 
@@ -424,6 +471,8 @@ def _outer(
     if progress:
         jax.debug.callback(progress, i, primal, dual, cost, penalty, L.X, A.X)
     new = Iterate(L.X, L.U, A.X, A.U, lam, mu, primal, dual, changes, s.presolve_status, s.guard)
+    if s.accel is not None:
+        new, finite = _accelerated(order, settings, s, new, done, finite, i)
     if coordination == "sensitivity":
         new, fell_back = _guarded(settings, s, new, i)
         done = done & ~fell_back
@@ -449,6 +498,79 @@ def _guarded(settings, s, new, i):
         XL=XL, UL=UL, XA=XA, UA=UA, lam=lam, mu=mu, primal=primal, dual=dual, guard=guard
     )
     return new, fell_back
+
+
+def _fields(it: Iterate) -> tuple:
+    """The parts of an iterate an outer iteration produces: (XL, UL, XA, UA, lam, primal,
+    dual)."""
+    return (it.XL, it.UL, it.XA, it.UA, it.lam, it.primal, it.dual)
+
+
+def _point(order: str, it: Iterate, n: int):
+    """The point of the fixed-point map x ↦ f(x) that one outer iteration of `order` is:
+    the second block's trajectories and the multipliers, (XA, UA, λ) for "load_first",
+    (XL, UL, λ) for "agents_first", flattened and zero-padded to n entries (n = 0: not
+    padded). -> (x: (max(n, size),), unravel: x -> (X, U, λ))."""
+    X, U = (it.XA, it.UA) if order == "load_first" else (it.XL, it.UL)
+    x, unravel = ravel_pytree((X, U, it.lam))
+    size = x.size
+    return jnp.pad(x, (0, max(n - size, 0))), lambda v: unravel(v[:size])
+
+
+def _accelerated(order, settings, s: Iterate, new: Iterate, done, finite, i):
+    """Safeguarded Anderson acceleration of the outer iteration x_k ↦ f(x_k) that went from
+    s to new (i: outer iterations done before it). The point x_k and its image join the
+    memory, and the next outer iteration starts from the extrapolated point y
+    (`anderson.extrapolate`; the inequality multipliers clipped to [0, λ_max], the equality
+    ones to ±λ_max) from outer iteration anderson_start on, unless the stop test passed, this
+    is the last outer iteration, or y is not finite. If s itself was extrapolated and its
+    outer iteration ended non-finite, or with a fixed-point residual or max violation above
+    anderson_guard times those of the plain iterate before it (`Accel.fallback`), the point
+    is rejected: the memory is cleared and the next outer iteration starts from that plain
+    iterate. Stop tests and the history are those of the outer iterations themselves, so a
+    stop is always at an iterate the subproblems produced. -> (new, finite)."""
+    acc = s.accel
+    n = acc.memory.X.shape[1]
+    x, unravel = _point(order, s, n)
+    fx, _ = _point(order, new, n)
+    residual = jnp.linalg.norm(fx - x)
+    guard = settings.anderson_guard
+    worse = ~finite | ~(residual <= guard * acc.residual) | ~(new.primal <= guard * s.primal)
+    reject = acc.extrapolated & ~done & worse
+    pushed = anderson.push(acc.memory, x, fx)
+    X, U, lam = unravel(anderson.extrapolate(pushed))
+    lam = Duals(
+        jax.tree.map(lambda a: jnp.clip(a, -settings.lambda_max, settings.lambda_max), lam.eq),
+        jax.tree.map(lambda a: jnp.clip(a, 0.0, settings.lambda_max), lam.ineq),
+    )
+    y_finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves((X, U, lam))]))
+    go = (
+        (i + 1 >= settings.anderson_start)
+        & (i + 1 < acc.cap)
+        & ~done
+        & finite
+        & ~reject
+        & (pushed.count >= 2)
+        & y_finite
+    )
+    pick = lambda c, a, b: jax.tree.map(lambda u, v: jnp.where(c, u, v), a, b)
+    if order == "load_first":
+        extrapolated = new._replace(XA=X, UA=U, lam=lam)
+    else:
+        extrapolated = new._replace(XL=X, UL=U, lam=lam)
+    XL, UL, XA, UA, lam, primal, dual = pick(
+        reject, acc.fallback, _fields(pick(go, extrapolated, new))
+    )
+    memory = pick(reject, anderson.clear(acc.memory), pick(finite, pushed, acc.memory))
+    accel = Accel(
+        memory,
+        pick(go, _fields(new), acc.fallback),
+        jnp.where(reject, acc.residual, residual),
+        go,
+        acc.cap,
+    )
+    new = new._replace(XL=XL, UL=UL, XA=XA, UA=UA, lam=lam, primal=primal, dual=dual, accel=accel)
+    return new, finite | reject
 
 
 def _check_progress(progress):
@@ -547,6 +669,7 @@ def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
         "presolve",
         "agent_mesh",
         "coordination",
+        "anderson_memory",
     ),
 )
 def solve(
@@ -566,13 +689,14 @@ def solve(
     agent_mesh=None,
     duals=None,
     coordination: str = "none",
+    anderson_memory: int = 0,
 ) -> Solution:
     """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu): `init`, then `step`
     in one `lax.while_loop` while `running`, then `finish` (X0, presolve: see `init`).
 
     progress (static; hashable, compared by identity for a function): None, or the host
     callback of `step`, compiled in only when given. agent_mesh, coordination (static): see
-    `step`. duals: see `init`.
+    `step`. duals, anderson_memory (static): see `init`.
     """
     _check_progress(progress)
     sens.check(team, coordination, order)
@@ -588,6 +712,7 @@ def solve(
         presolve,
         duals,
         coordination,
+        anderson_memory,
     )
     body = functools.partial(
         step,

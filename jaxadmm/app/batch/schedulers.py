@@ -95,6 +95,7 @@ def _lane_pieces(team, static: tuple):
         store_iterates=st["store_iterates"],
         presolve=st["presolve"],
         coordination=st["coordination"],
+        anderson_memory=st.get("anderson_memory", 0),
     )
     step_kw = dict(
         order=st["order"],
