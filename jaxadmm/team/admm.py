@@ -479,20 +479,24 @@ def _outer(
     return loop.Step(new, record, converged=done, finite=finite)
 
 
+def _pick(c, a, b):
+    """The pytree a where c, else b (leaf by leaf)."""
+    return jax.tree.map(lambda u, v: jnp.where(c, u, v), a, b)
+
+
 def _guarded(settings, s, new, i):
     """The fallback of coordination "sensitivity" (`Guard`) after one outer iteration from s
     to new (i: outer iterations done before it). -> (the iterate to go on from, () bool
     whether it fell back in this iteration)."""
     g = s.guard
     fields = lambda x: (x.XL, x.UL, x.XA, x.UA, x.lam, x.mu, x.primal, x.dual)
-    pick = lambda c, a, b: jax.tree.map(lambda u, v: jnp.where(c, u, v), a, b)
-    saved = pick(i == settings.sensitivity_start, fields(s), g.saved)
+    saved = _pick(i == settings.sensitivity_start, fields(s), g.saved)
     fell_back = (
         (i >= settings.sensitivity_start)
         & (g.at < 0)
         & (new.primal > settings.sensitivity_fallback * g.lowest)
     )
-    XL, UL, XA, UA, lam, mu, primal, dual = pick(fell_back, saved, fields(new))
+    XL, UL, XA, UA, lam, mu, primal, dual = _pick(fell_back, saved, fields(new))
     guard = Guard(saved, jnp.minimum(g.lowest, new.primal), jnp.where(fell_back, i, g.at))
     new = new._replace(
         XL=XL, UL=UL, XA=XA, UA=UA, lam=lam, mu=mu, primal=primal, dual=dual, guard=guard
@@ -538,12 +542,12 @@ def _accelerated(order, settings, s: Iterate, new: Iterate, done, finite, i):
     worse = ~finite | ~(residual <= guard * acc.residual) | ~(new.primal <= guard * s.primal)
     reject = acc.extrapolated & ~done & worse
     pushed = anderson.push(acc.memory, x, fx)
-    X, U, lam = unravel(anderson.extrapolate(pushed))
+    y = anderson.extrapolate(pushed)
+    X, U, lam = unravel(y)
     lam = Duals(
         jax.tree.map(lambda a: jnp.clip(a, -settings.lambda_max, settings.lambda_max), lam.eq),
         jax.tree.map(lambda a: jnp.clip(a, 0.0, settings.lambda_max), lam.ineq),
     )
-    y_finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves((X, U, lam))]))
     go = (
         (i + 1 >= settings.anderson_start)
         & (i + 1 < acc.cap)
@@ -551,20 +555,19 @@ def _accelerated(order, settings, s: Iterate, new: Iterate, done, finite, i):
         & finite
         & ~reject
         & (pushed.count >= 2)
-        & y_finite
+        & jnp.all(jnp.isfinite(y))
     )
-    pick = lambda c, a, b: jax.tree.map(lambda u, v: jnp.where(c, u, v), a, b)
     if order == "load_first":
         extrapolated = new._replace(XA=X, UA=U, lam=lam)
     else:
         extrapolated = new._replace(XL=X, UL=U, lam=lam)
-    XL, UL, XA, UA, lam, primal, dual = pick(
-        reject, acc.fallback, _fields(pick(go, extrapolated, new))
+    XL, UL, XA, UA, lam, primal, dual = _pick(
+        reject, acc.fallback, _fields(_pick(go, extrapolated, new))
     )
-    memory = pick(reject, anderson.clear(acc.memory), pick(finite, pushed, acc.memory))
+    memory = _pick(reject, anderson.clear(acc.memory), _pick(finite, pushed, acc.memory))
     accel = Accel(
         memory,
-        pick(go, _fields(new), acc.fallback),
+        _pick(go, _fields(new), acc.fallback),
         jnp.where(reject, acc.residual, residual),
         go,
         acc.cap,
