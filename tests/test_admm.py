@@ -122,6 +122,20 @@ def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
     np.testing.assert_allclose(sol.mu.eq.stage[..., :-1], 2.5e-3 * 16)
 
 
+def test_a_block_that_stopped_without_moving_reads_no_zero_dual_residual():
+    """R19 B as shipped: late in the run the agents' inner solves often stop converged at
+    their first pass, declining a step within their tolerance. The block takes that step
+    (`ilqr.declined_step`), so no outer iteration's dual residual is exactly 0 and the stop's
+    dual test passes on a measured motion (before, ADMM stopped on such a zero)."""
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
+    sol = jaxadmm.solve(config, "admm")
+    n = sol.outer_iterations
+    dual = np.asarray(sol.history["dual_residual"][:n])
+    assert np.all(dual > 0), np.flatnonzero(dual == 0)
+    assert sol.status == "converged" and sol.stop_tests["dual"]["passed"]
+    assert 0 < sol.stop_tests["dual"]["value"] == pytest.approx(dual[-1])
+
+
 def test_parallel_admm_on_b_is_within_one_percent(di3_joint):
     config = r19("r19_3di_3d", overlays=TUNED)
     sol = jaxadmm.solve(config, "admm-parallel")

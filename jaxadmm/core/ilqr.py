@@ -181,6 +181,17 @@ def closed_loop_rollout(problem, data, X, U, K, d, alpha):
     return jnp.concatenate([X[:1], Xs]), Us
 
 
+def declined_step(problem, data, sol: Solution):
+    """(X⁺, U⁺): where the step a CONVERGED solve declined leads. Its last pass, at the returned
+    (X, U) with ρ = 0, predicted a decrease within the tolerance and did not move; X⁺, U⁺ are
+    the closed-loop rollout of that pass's gains (K, d) at α = 1, the Gauss-Newton step (on a
+    linear-quadratic problem: the exact minimiser). For any other status, (X, U) itself (its
+    last pass moved, or stopped it at a regularised or failed step). -> ((N, nx), (N-1, nu))."""
+    Xn, Un = closed_loop_rollout(problem, data, sol.X, sol.U, sol.K, sol.d, 1.0)
+    keep = sol.status != Status.CONVERGED
+    return jnp.where(keep, sol.X, Xn), jnp.where(keep, sol.U, Un)
+
+
 class _Iterate(NamedTuple):
     """The iLQR iterate: X: (N, nx), U: (N-1, nu), the last gains K: (N-1, nu, nx) and
     d: (N-1, nu), cost: () J(X, U), rho: () the regularisation of the next pass."""

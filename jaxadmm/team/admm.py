@@ -20,9 +20,13 @@ feasibility from multipliers that are already close.
 Order "agents_first" (R19 Algorithm 2, "parallel") solves the agents against the previous load
 first. Primal residual: max|c|. Dual residual (Boyd et al., in constraint space): the change of
 the constraint values caused by the second block's update, μ∘(c(B1⁺, B2⁺) − c(B1⁺, B2)).
-Stop when both are below their tolerances. Inner solves are warm-started and capped (inexact);
-the first outer iteration may have a larger cap. The outer loop is `core.loop`'s (one
-`lax.while_loop`, preallocated histories, the status, non-finite iterations), over the pieces
+A second-block inner solve that stops as converged has declined a last step within its own
+tolerance; the block takes it (`ilqr.declined_step`, one rollout), so that B2⁺ is its
+subproblem's minimiser to second order and a block that stopped without moving does not read
+as a zero dual residual. Stop when both are below their tolerances. Inner solves are
+warm-started and capped (inexact); the first outer iteration may have a larger cap. The
+outer loop is `core.loop`'s (one `lax.while_loop`, preallocated histories, the status,
+non-finite iterations), over the pieces
 `init` -> `step` (while `running`) -> `finish`, which callers may also drive one outer
 iteration at a time (the refill scheduler of `jaxadmm.app.batch.schedulers`). Progress:
 `solve(..., progress=fn)` calls fn on the host after every outer iteration (a host callback
@@ -70,7 +74,12 @@ from jaxadmm.team.duals import (
     update_multipliers,
 )
 from jaxadmm.team.presolve import PRESOLVES, presolve_load
-from jaxadmm.team.subproblems import solve_agents, solve_load
+from jaxadmm.team.subproblems import (
+    agents_declined_step,
+    load_declined_step,
+    solve_agents,
+    solve_load,
+)
 
 
 class Settings(NamedTuple):
@@ -416,6 +425,15 @@ def _outer(
         A = solve_agents(team, data, s.XL, s.UL, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh)
         L = solve_load(team, data, A.X, A.U, s.lam, s.mu, s.UL, *args)
         c_half = constraint_values(team, data, s.XL, s.UL, A.X, A.U)
+    # the second block's converged inner solves take the step they declined (their last
+    # pass's, at ρ = 0): exact to second order, where the declined step would leave the
+    # blocks apart by as much as the inner tolerance allows and read as no motion at all
+    if order == "load_first" or coordination == "sensitivity":
+        XA1, UA1 = agents_declined_step(team, data, L.X, L.U, s.XA, s.lam, s.mu, A)
+        A = A._replace(X=XA1, U=UA1)
+    else:
+        XL1, UL1 = load_declined_step(team, data, A.X, A.U, s.lam, s.mu, L)
+        L = L._replace(X=XL1, U=UL1)
     c = constraint_values(team, data, L.X, L.U, A.X, A.U)
     primal = max_violation(c)
     dual = dual_residual(s.mu, c, c_half)

@@ -252,3 +252,19 @@ def solve_load(
     problem = LoadSubproblem(team) if problem is None else problem
     d = (d, *extra) if extra else d
     return ilqr.solve(problem, d, data.x0_load, UL, settings.inner, inner_max_iterations, cap)
+
+
+def agents_declined_step(team, data, XL, UL, XA, lam, mu, A: ilqr.Solution):
+    """`ilqr.declined_step` of every agent of the solve A (leading b), made against the load's
+    XL, UL (the agents' dynamics see the load; the rest of their data does not enter). ->
+    (XA⁺: (b, N, nx), UA⁺: (b, N-1, nu))."""
+    problem = AgentSubproblem(team)
+    d = _agent_data(team, data, XL, UL, XA, lam, mu)
+    return jax.vmap(lambda di, sol: ilqr.declined_step(problem, di, sol))(d, A)
+
+
+def load_declined_step(team, data, XA, UA, lam, mu, L: ilqr.Solution):
+    """`ilqr.declined_step` of the load's solve L, made against the agents' XA, UA. ->
+    (XL⁺: (N, nxl), UL⁺: (N-1, nul))."""
+    d = LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
+    return ilqr.declined_step(LoadSubproblem(team), d, L)
