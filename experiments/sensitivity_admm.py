@@ -125,7 +125,7 @@ def make_step(
         args = (settings, cap, inner_max)
         if not on:  # ADMM's own subproblems
             L = sub.solve_load(team, data, XA, UA, lam, mu, UL, *args)
-            A = sub.solve_agents(team, data, L.X, L.U, XA, lam, mu, UA, *args)
+            A = sub.solve_agents(team, data, L.X, L.U, XA, lam, mu, UA, *args, declined_step=True)
             G, H_new = G_prev, H
         else:
             active = (i >= start).astype(XL.dtype)
@@ -142,8 +142,9 @@ def make_step(
             ad = sub._agent_data(team, data, L.X, L.U, XA, lam, mu)
 
             def one(d, g, r, x0, U0):
-                P = CoordinatedAgent(team)
-                return ilqr.solve(P, (d, g, r, s), x0, U0, settings.inner, inner_max, cap)
+                P, dd = CoordinatedAgent(team), (d, g, r, s)
+                sol = ilqr.solve(P, dd, x0, U0, settings.inner, inner_max, cap)
+                return ilqr.take_declined_step(P, dd, sol)  # as ADMM's second block does
 
             A = jax.vmap(one)(ad, G * active * on_agents, XA[:, :, :n], data.x0_agents, UA)
             H_new = H

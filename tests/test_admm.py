@@ -125,7 +125,7 @@ def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
 def test_a_block_that_stopped_without_moving_reads_no_zero_dual_residual():
     """R19 B as shipped: late in the run the agents' inner solves often stop converged at
     their first pass, declining a step within their tolerance. The block takes that step
-    (`ilqr.declined_step`), so no outer iteration's dual residual is exactly 0 and the stop's
+    (`ilqr.take_declined_step`), so no outer iteration's dual residual is exactly 0 and the stop's
     dual test passes on a measured motion (before, ADMM stopped on such a zero)."""
     config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
     sol = jaxadmm.solve(config, "admm")

@@ -37,7 +37,8 @@ TUNED = CONFIGS / "overlays" / "batch_tuned.toml"
 CAPS = CONFIGS / "overlays" / "batch_caps.toml"
 SMALL = [
     "problem.knots=5",
-    "solver.max_outer_iterations=20",
+    "solver.constraint_tolerance=1e-6",  # the 4 problems below: 14-16 outer iterations
+    "solver.max_outer_iterations=15",
     "solver.inner_max_iterations=10",
     "solver.inner_first_max_iterations=30",
 ]

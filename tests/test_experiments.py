@@ -187,9 +187,12 @@ def test_mpc_bench_quick():
     assert [r["variant"] for r in rows] == list(mpc_bench.VARIANTS)
     defaults, budget, cold = rows
     assert budget["warm_outer"] == 15
-    # the cold reference solves the warm replans' problems from the same states
-    assert defaults["cold_outer"] > defaults["warm_outer"]
-    assert cold["warm_outer"] > defaults["warm_outer"]
+    # the cold reference solves the warm replans' problems from the same states: every warm
+    # replan converges, within 1 % of its cost (warm starts take more outer iterations than
+    # cold ones here; tests/test_mpc.py checks that they take fewer at tight tolerances)
+    assert defaults["converged"] == 3 and defaults["cold_outer"] > 0
+    assert defaults["max_gap_pct"] <= 1.0
+    assert cold["converged"] == 3 and cold["warm_outer"] > 0
     assert all(r["replans"] == 3 and r["warm_ms"] > 0 for r in rows)
 
 

@@ -218,7 +218,7 @@ def test_a_small_change_after_a_shortened_step_is_a_stall_not_convergence():
 
 def test_the_declined_step_of_a_converged_solve_is_the_exact_lq_minimiser():
     """Started 1e-3 from the LQ optimum with a loose tolerance, the solve stops CONVERGED
-    without moving; the step it declined (`declined_step`) lands on the least-squares
+    without moving; the step it declined (`take_declined_step`) lands on the least-squares
     reference. A solve stopped otherwise (STALLED) declines nothing."""
     data, x0, U0, J_ref = lq_case()
     d, N = lq_data(np.random.default_rng(0))
@@ -231,14 +231,15 @@ def test_the_declined_step_of_a_converged_solve_is_the_exact_lq_minimiser():
     assert int(sol.status) == Status.CONVERGED and int(sol.iterations) == 1
     np.testing.assert_array_equal(sol.U, U_near)  # it did not move
     assert np.abs(np.asarray(sol.U) - U_ref).max() > 1e-4
-    X1, U1 = ilqr.declined_step(LinearProblem(), data, sol)
-    np.testing.assert_allclose(U1, U_ref, atol=1e-10)
-    np.testing.assert_allclose(X1, X_ref, atol=1e-10)
+    taken = ilqr.take_declined_step(LinearProblem(), data, sol)
+    np.testing.assert_allclose(taken.U, U_ref, atol=1e-10)
+    np.testing.assert_allclose(taken.X, X_ref, atol=1e-10)
+    assert float(taken.cost) == pytest.approx(J_ref, rel=1e-10)
 
     stalled = ilqr.solve(
         LinearProblem(), data, x0, U0, ilqr.Settings(cost_tolerance=1e-6, rho_initial=1e10)
     )
     assert int(stalled.status) == Status.STALLED
-    X2, U2 = ilqr.declined_step(LinearProblem(), data, stalled)
-    np.testing.assert_array_equal(U2, stalled.U)
-    np.testing.assert_array_equal(X2, stalled.X)
+    kept = ilqr.take_declined_step(LinearProblem(), data, stalled)
+    for k in ("X", "U", "cost"):
+        np.testing.assert_array_equal(getattr(kept, k), getattr(stalled, k), err_msg=k)

@@ -186,9 +186,12 @@ def test_constant_wind_is_rejected_by_replanning():
 
 
 def test_budget_replans_report_their_stop_tests_honestly():
-    """A fixed budget of 2 outer iterations per replan: CONVERGED exactly where the last
-    iteration passed both stop tests, else the iteration cap; never a silent success."""
-    c = config("mpc.replan=budget", "mpc.outer_iterations=2", *MODEL_PLANT)
+    """A fixed budget of 2 outer iterations per replan, under a side wind the plans must
+    absorb: CONVERGED exactly where the last iteration passed both stop tests, else the
+    iteration cap; never a silent success."""
+    c = config(
+        "mpc.replan=budget", "mpc.outer_iterations=2", "mpc.wind=[0.0, 1.0, 0.0]", *MODEL_PLANT
+    )
     cl = mpc.run(c)
     tol, dual_tol = c.solver["constraint_tolerance"], c.solver["dual_tolerance"]
     warm = slice(1, None)

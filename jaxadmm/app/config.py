@@ -491,11 +491,12 @@ SCHEMA["mpc"] = {  # `jaxadmm mpc`: receding-horizon replanning in closed loop (
     ),
     "warm_penalty_scale": F(
         "float",
-        0.1,
+        0.01,
         **POS,
         high=1.0,
         doc="a warm replan starts from the previous plan's penalties times this (at least "
-        "solver.penalty_initial) and grows them by solver.penalty_scaling per outer iteration",
+        "a cold start's initial penalties) and grows them by solver.penalty_scaling per outer "
+        "iteration",
     ),
     "goal_tolerance": F(
         "float", 0.05, **POS, doc="m: the loop stops when the flown load is this close to its goal"

@@ -8,7 +8,8 @@ One step j, at knot t_j = j·s of the problem (s = mpc.period/dt knots per perio
    mpc.horizon_knots, or max(N − t_j, mpc.min_horizon_knots) with the shrinking horizon),
    warm-started from the previous plan shifted by s knots: its controls, its trajectories (the
    first subproblems see them, the measured state at knot 0), its multipliers, and its
-   penalties times mpc.warm_penalty_scale, growing from the first outer iteration (no hold).
+   penalties times mpc.warm_penalty_scale (at least a cold start's initial penalties, row by
+   row), growing from the first outer iteration (no hold).
    The first step, and every step without warm starts, starts from the config's initial
    guess and presolve. 'tolerance': to the stop tests under mpc.outer_iterations; 'budget':
    exactly mpc.outer_iterations (the status from the last iteration's tests). A replan that
@@ -193,11 +194,9 @@ def replan_function(team: tm.Team, static: tuple, K: int, warm: bool):
             UL0, UA0 = receding.shift_controls(UL, UA, shift, K)
             XL0, XA0 = receding.shift_states(XL, XA, shift, K)
             X0 = (XL0.at[0].set(d.x0_load), XA0.at[:, 0].set(d.x0_agents))
-            floor = admm.initial_penalty(settings, st.get("coordination", "none"))
-            mu = jax.tree.map(
-                lambda m: jnp.maximum(m * mu_scale, floor),
-                receding.shift_duals(mu, shift, K),
-            )
+            mu = receding.shift_duals(mu, shift, K)
+            floor = admm.initial_penalties(settings, mu, st.get("coordination", "none"))
+            mu = jax.tree.map(lambda m, f: jnp.maximum(m * mu_scale, f), mu, floor)
             duals = (receding.shift_duals(lam, shift, K), mu)
             kw = dict(st, presolve="none")
         else:

@@ -181,15 +181,18 @@ def closed_loop_rollout(problem, data, X, U, K, d, alpha):
     return jnp.concatenate([X[:1], Xs]), Us
 
 
-def declined_step(problem, data, sol: Solution):
-    """(X⁺, U⁺): where the step a CONVERGED solve declined leads. Its last pass, at the returned
-    (X, U) with ρ = 0, predicted a decrease within the tolerance and did not move; X⁺, U⁺ are
-    the closed-loop rollout of that pass's gains (K, d) at α = 1, the Gauss-Newton step (on a
-    linear-quadratic problem: the exact minimiser). For any other status, (X, U) itself (its
-    last pass moved, or stopped it at a regularised or failed step). -> ((N, nx), (N-1, nu))."""
+def take_declined_step(problem, data, sol: Solution) -> Solution:
+    """The solution after the step a CONVERGED solve declined. Its last pass, at the returned
+    (X, U) with ρ = 0, predicted a decrease within the tolerance and did not move; the step is
+    the closed-loop rollout of that pass's gains (K, d) at α = 1 (the Gauss-Newton step; on a
+    linear-quadratic problem the exact minimiser), taken where it does not raise J. Any other
+    status (its last pass moved, or stopped at a regularised or failed step), or a step that
+    raises J or is not finite: sol unchanged. Replaces X: (N, nx), U: (N-1, nu) and cost."""
     Xn, Un = closed_loop_rollout(problem, data, sol.X, sol.U, sol.K, sol.d, 1.0)
-    keep = sol.status != Status.CONVERGED
-    return jnp.where(keep, sol.X, Xn), jnp.where(keep, sol.U, Un)
+    Jn = objective(problem, data, Xn, Un)
+    take = (sol.status == Status.CONVERGED) & (Jn <= sol.cost)
+    pick = lambda new, old: jnp.where(take, new, old)
+    return sol._replace(X=pick(Xn, sol.X), U=pick(Un, sol.U), cost=pick(Jn, sol.cost))
 
 
 class _Iterate(NamedTuple):

@@ -21,12 +21,12 @@ Order "agents_first" (R19 Algorithm 2, "parallel") solves the agents against the
 first. Primal residual: max|c|. Dual residual (Boyd et al., in constraint space): the change of
 the constraint values caused by the second block's update, μ∘(c(B1⁺, B2⁺) − c(B1⁺, B2)).
 A second-block inner solve that stops as converged has declined a last step within its own
-tolerance; the block takes it (`ilqr.declined_step`, one rollout), so that B2⁺ is its
-subproblem's minimiser to second order and a block that stopped without moving does not read
-as a zero dual residual. Stop when both are below their tolerances. Inner solves are
-warm-started and capped (inexact); the first outer iteration may have a larger cap. The
-outer loop is `core.loop`'s (one `lax.while_loop`, preallocated histories, the status,
-non-finite iterations), over the pieces
+tolerance; the block takes it where it does not raise the subproblem's objective
+(`ilqr.take_declined_step`, one rollout), so that B2⁺ is its subproblem's minimiser to second
+order and a block that stopped without moving does not read as a zero dual residual. Stop
+when both are below their tolerances. Inner solves are warm-started and capped (inexact); the
+first outer iteration may have a larger cap. The outer loop is `core.loop`'s (one
+`lax.while_loop`, preallocated histories, the status, non-finite iterations), over the pieces
 `init` -> `step` (while `running`) -> `finish`, which callers may also drive one outer
 iteration at a time (the refill scheduler of `jaxadmm.app.batch.schedulers`). Progress:
 `solve(..., progress=fn)` calls fn on the host after every outer iteration (a host callback
@@ -74,12 +74,7 @@ from jaxadmm.team.duals import (
     update_multipliers,
 )
 from jaxadmm.team.presolve import PRESOLVES, presolve_load
-from jaxadmm.team.subproblems import (
-    agents_declined_step,
-    load_declined_step,
-    solve_agents,
-    solve_load,
-)
+from jaxadmm.team.subproblems import solve_agents, solve_load
 
 
 class Settings(NamedTuple):
@@ -254,6 +249,16 @@ def initial_penalty(settings: Settings, coordination: str = "none"):
     return settings.penalty_initial
 
 
+def initial_penalties(settings: Settings, c, coordination: str = "none"):
+    """μ₀ of every row, shaped like the constraint values c (`Duals`): `initial_penalty`, the
+    Newton rows (the stage rows but the last column, the distance) times
+    newton_penalty_ratio."""
+    mu0 = jax.tree.map(lambda a: jnp.full_like(a, initial_penalty(settings, coordination)), c)
+    stage = mu0.eq.stage
+    stage = stage.at[..., :-1].set(stage[..., :-1] * settings.newton_penalty_ratio)
+    return mu0._replace(eq=mu0.eq._replace(stage=stage))
+
+
 def init(
     team: tm.Team,
     data: tm.TeamData,
@@ -299,10 +304,7 @@ def init(
     c0 = constraint_values(team, data, XL0, UL0, XA0, UA0)
     dtype = XL0.dtype
     lam0 = jax.tree.map(jnp.zeros_like, c0)
-    mu0 = jax.tree.map(lambda a: jnp.full_like(a, initial_penalty(settings, coordination)), c0)
-    stage = mu0.eq.stage  # the last column: distance; the others: the Newton rows
-    stage = stage.at[..., :-1].set(stage[..., :-1] * settings.newton_penalty_ratio)
-    mu0 = mu0._replace(eq=mu0.eq._replace(stage=stage))
+    mu0 = initial_penalties(settings, c0, coordination)
     if duals is not None:
         lam0, mu0 = (jax.tree.map(lambda a, b: jnp.asarray(a, b.dtype), d, c0) for d in duals)
     scalar = jax.ShapeDtypeStruct((), dtype)
@@ -393,6 +395,7 @@ def _coordinated(team, data, settings, args, mesh, s, i):
         mesh=mesh,
         problem=sens.CoordinatedAgent(team),
         extra=extra,
+        declined_step=True,
     )
     return L, A
 
@@ -414,26 +417,20 @@ def _outer(
     """One outer iteration from the iterate s (i: outer iterations done) -> `loop.Step`."""
     cap = jnp.where(i == 0, settings.inner_first_iterations, settings.inner_iterations)
     args = (settings, cap, inner_max_iterations)
+    # the second block's converged inner solves take the step they declined: a block that
+    # stopped without moving would read as a zero dual residual
+    second = dict(declined_step=True)
     if coordination == "sensitivity":
         L, A = _coordinated(team, data, settings, args, mesh, s, i)
         c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
     elif order == "load_first":
         L = solve_load(team, data, s.XA, s.UA, s.lam, s.mu, s.UL, *args)
-        A = solve_agents(team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh)
+        A = solve_agents(team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh, **second)
         c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
     else:
         A = solve_agents(team, data, s.XL, s.UL, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh)
-        L = solve_load(team, data, A.X, A.U, s.lam, s.mu, s.UL, *args)
+        L = solve_load(team, data, A.X, A.U, s.lam, s.mu, s.UL, *args, **second)
         c_half = constraint_values(team, data, s.XL, s.UL, A.X, A.U)
-    # the second block's converged inner solves take the step they declined (their last
-    # pass's, at ρ = 0): exact to second order, where the declined step would leave the
-    # blocks apart by as much as the inner tolerance allows and read as no motion at all
-    if order == "load_first" or coordination == "sensitivity":
-        XA1, UA1 = agents_declined_step(team, data, L.X, L.U, s.XA, s.lam, s.mu, A)
-        A = A._replace(X=XA1, U=UA1)
-    else:
-        XL1, UL1 = load_declined_step(team, data, A.X, A.U, s.lam, s.mu, L)
-        L = L._replace(X=XL1, U=UL1)
     c = constraint_values(team, data, L.X, L.U, A.X, A.U)
     primal = max_violation(c)
     dual = dual_residual(s.mu, c, c_half)

@@ -214,6 +214,7 @@ def solve_agents(
     mesh=None,
     problem=None,
     extra=(),
+    declined_step=False,
 ):
     """All agent subproblems as one vmapped iLQR call (XA: the agents' previous trajectories,
     seen by the separation constraints). -> ilqr.Solution with a leading b.
@@ -224,11 +225,15 @@ def solve_agents(
 
     mesh: None, or a 1-D `jax.sharding.Mesh` with axis `AGENT_AXIS` ("agents") over D devices
     (b a multiple of D): each device solves its b/D agents (`jax.shard_map`, no collective
-    inside, so a device's iLQR loops stop when its own agents' do)."""
+    inside, so a device's iLQR loops stop when its own agents' do).
+
+    declined_step: True: each converged solve takes the step it declined
+    (`ilqr.take_declined_step`)."""
     problem = AgentSubproblem(team) if problem is None else problem
 
     def one(d, x0, U0):
-        return ilqr.solve(problem, d, x0, U0, settings.inner, inner_max_iterations, cap)
+        sol = ilqr.solve(problem, d, x0, U0, settings.inner, inner_max_iterations, cap)
+        return ilqr.take_declined_step(problem, d, sol) if declined_step else sol
 
     agents = jax.vmap(one)
     if mesh is not None:
@@ -244,27 +249,25 @@ def solve_agents(
 
 
 def solve_load(
-    team, data, XA, UA, lam, mu, UL, settings, cap, inner_max_iterations, problem=None, extra=()
+    team,
+    data,
+    XA,
+    UA,
+    lam,
+    mu,
+    UL,
+    settings,
+    cap,
+    inner_max_iterations,
+    problem=None,
+    extra=(),
+    declined_step=False,
 ):
     """The load subproblem. -> ilqr.Solution. problem, extra: None and () (`LoadSubproblem`
-    on `LoadData`), or a variant whose data is (LoadData, *extra)."""
+    on `LoadData`), or a variant whose data is (LoadData, *extra). declined_step: as in
+    `solve_agents`."""
     d = LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
     problem = LoadSubproblem(team) if problem is None else problem
     d = (d, *extra) if extra else d
-    return ilqr.solve(problem, d, data.x0_load, UL, settings.inner, inner_max_iterations, cap)
-
-
-def agents_declined_step(team, data, XL, UL, XA, lam, mu, A: ilqr.Solution):
-    """`ilqr.declined_step` of every agent of the solve A (leading b), made against the load's
-    XL, UL (the agents' dynamics see the load; the rest of their data does not enter). ->
-    (XA⁺: (b, N, nx), UA⁺: (b, N-1, nu))."""
-    problem = AgentSubproblem(team)
-    d = _agent_data(team, data, XL, UL, XA, lam, mu)
-    return jax.vmap(lambda di, sol: ilqr.declined_step(problem, di, sol))(d, A)
-
-
-def load_declined_step(team, data, XA, UA, lam, mu, L: ilqr.Solution):
-    """`ilqr.declined_step` of the load's solve L, made against the agents' XA, UA. ->
-    (XL⁺: (N, nxl), UL⁺: (N-1, nul))."""
-    d = LoadData(data.load, data.cable_length, XA, UA, data.env, lam, mu)
-    return ilqr.declined_step(LoadSubproblem(team), d, L)
+    sol = ilqr.solve(problem, d, data.x0_load, UL, settings.inner, inner_max_iterations, cap)
+    return ilqr.take_declined_step(problem, d, sol) if declined_step else sol
