@@ -219,7 +219,8 @@ def test_a_small_change_after_a_shortened_step_is_a_stall_not_convergence():
 def test_the_declined_step_of_a_converged_solve_is_the_exact_lq_minimiser():
     """Started 1e-3 from the LQ optimum with a loose tolerance, the solve stops CONVERGED
     without moving; the step it declined (`take_declined_step`) lands on the least-squares
-    reference. A solve stopped otherwise (STALLED) declines nothing."""
+    reference, unless the step would raise J. A solve stopped otherwise (STALLED) declines
+    nothing."""
     data, x0, U0, J_ref = lq_case()
     d, N = lq_data(np.random.default_rng(0))
     X_ref, U_ref = least_squares_reference(d, np.asarray(x0), N)
@@ -235,6 +236,11 @@ def test_the_declined_step_of_a_converged_solve_is_the_exact_lq_minimiser():
     np.testing.assert_allclose(taken.U, U_ref, atol=1e-10)
     np.testing.assert_allclose(taken.X, X_ref, atol=1e-10)
     assert float(taken.cost) == pytest.approx(J_ref, rel=1e-10)
+    # a step that would raise J (here the declined feedforward overshot 20 times) is not taken
+    overshot = sol._replace(d=20.0 * sol.d)
+    kept = ilqr.take_declined_step(LinearProblem(), data, overshot)
+    for k in ("X", "U", "cost"):
+        np.testing.assert_array_equal(getattr(kept, k), getattr(sol, k), err_msg=k)
 
     stalled = ilqr.solve(
         LinearProblem(), data, x0, U0, ilqr.Settings(cost_tolerance=1e-6, rho_initial=1e10)
