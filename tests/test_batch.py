@@ -254,9 +254,16 @@ def test_lanes_refill_and_chunks_agree(results):
     assert batch.chunk_shape(100, 64, 3) == 66
 
 
+# the vmapped and the single programs round differently; over a quadrotor run the second
+# block's full declined steps (`ilqr.take_declined_step`) carry that to about 2e-7 (measured:
+# 4e-8 with JAX 0.10, 1.6e-7 with JAX 0.12); the costs agree to 1e-12
+QUADROTOR_BATCH_TOL = 1e-6
+
+
 def test_quadrotor_batch_equals_single_solves():
     """3 quadrotors (N = 15, the batch_tuned and batch_caps overlays), 3 sampled
-    formations on 3 lanes, each equal to its single solve to 1e-8."""
+    formations on 3 lanes, each equal to its single solve: the same status and outer
+    iterations, trajectories to QUADROTOR_BATCH_TOL, the cost to 1e-8."""
     c = jaxadmm.load_config(
         None,
         [
@@ -274,7 +281,7 @@ def test_quadrotor_batch_equals_single_solves():
         assert (got.status, got.outer_iterations) == (one.status, one.outer_iterations)
         for k in FIELDS:
             np.testing.assert_allclose(
-                getattr(got, k), getattr(one, k), rtol=0, atol=1e-8, err_msg=k
+                getattr(got, k), getattr(one, k), rtol=0, atol=QUADROTOR_BATCH_TOL, err_msg=k
             )
         assert got.cost == pytest.approx(one.cost, abs=1e-8)
 
