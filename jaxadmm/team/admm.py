@@ -417,19 +417,20 @@ def _outer(
     """One outer iteration from the iterate s (i: outer iterations done) -> `loop.Step`."""
     cap = jnp.where(i == 0, settings.inner_first_iterations, settings.inner_iterations)
     args = (settings, cap, inner_max_iterations)
-    # the second block's converged inner solves take the step they declined: a block that
-    # stopped without moving would read as a zero dual residual
-    second = dict(declined_step=True)
+    # the second block's converged inner solves take the step they declined (declined_step):
+    # a block that stopped without moving would read as a zero dual residual
     if coordination == "sensitivity":
         L, A = _coordinated(team, data, settings, args, mesh, s, i)
         c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
     elif order == "load_first":
         L = solve_load(team, data, s.XA, s.UA, s.lam, s.mu, s.UL, *args)
-        A = solve_agents(team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh, **second)
+        A = solve_agents(
+            team, data, L.X, L.U, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh, declined_step=True
+        )
         c_half = constraint_values(team, data, L.X, L.U, s.XA, s.UA)
     else:
         A = solve_agents(team, data, s.XL, s.UL, s.XA, s.lam, s.mu, s.UA, *args, mesh=mesh)
-        L = solve_load(team, data, A.X, A.U, s.lam, s.mu, s.UL, *args, **second)
+        L = solve_load(team, data, A.X, A.U, s.lam, s.mu, s.UL, *args, declined_step=True)
         c_half = constraint_values(team, data, s.XL, s.UL, A.X, A.U)
     c = constraint_values(team, data, L.X, L.U, A.X, A.U)
     primal = max_violation(c)
