@@ -171,7 +171,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "(reported, not a stop test)",
         ),
         "penalty_initial": F("float", 1e-2, **POS),
-        "penalty_scaling": F("float", 1.3, low=1.0),
+        "penalty_scaling": F("float", 1.1, low=1.0),
         "penalty_max": F("float", 100.0, **POS),
         "penalty_schedule": F("str", "geometric", choices=PENALTY_SCHEDULES),
         "penalty_hold_iterations": F(
