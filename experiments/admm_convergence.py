@@ -45,10 +45,7 @@ program it compiled, and the whole study would exceed the kernel's limit in one 
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
-import subprocess
-import tempfile
 import time
 
 import common
@@ -370,23 +367,18 @@ def report(rows, joints) -> str:
 
 
 def run_children(labels, log=print):
-    """Each problem in its own process (this script with --problems LABEL --json FILE): a
-    process keeps the memory maps of every program it compiled (about a thousand per ADMM
-    program on CPU), and the whole study compiles more than the kernel's default limit of
-    65530 maps allows one process. -> (rows, joints, failed labels)."""
+    """Each problem in its own process (this script with --problems LABEL, `common.child_json`:
+    the whole study compiles more programs than one process may map). -> (rows, joints,
+    failed labels)."""
     rows, joints, failed = [], [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for i, label in enumerate(labels):
-            path = pathlib.Path(tmp) / f"{i}.json"
-            cmd = [common.PYTHON, str(SCRIPT), "--problems", label, "--json", str(path)]
-            rc = subprocess.run(cmd, check=False).returncode
-            if rc != 0 or not path.exists():
-                log(f"{label}: the child process failed (exit status {rc}); no rows")
-                failed.append(label)
-                continue
-            out = json.loads(path.read_text())
-            rows += out["rows"]
-            joints += out["joints"]
+    for label in labels:
+        out, rc = common.child_json(SCRIPT, ["--problems", label])
+        if out is None:
+            log(f"{label}: the child process failed (exit status {rc}); no rows")
+            failed.append(label)
+            continue
+        rows += out["rows"]
+        joints += out["joints"]
     return rows, joints, failed
 
 

@@ -259,6 +259,25 @@ def markdown_table(header, rows) -> str:
     return "\n".join([line(header), "|" + "---|" * len(header)] + [line(cells) for cells in rows])
 
 
+def child_json(script, args):
+    """Run `script` (a path) in a child process of this interpreter with `args` + `--json
+    FILE` and return the JSON it wrote there, or None if it failed (the scripts run each
+    problem in a process of its own: a process keeps the memory maps of every program it
+    compiled, about a thousand per ADMM program on CPU, and a whole study compiles more than
+    the kernel's default limit of 65530 maps allows one process). -> (object or None, exit
+    status)."""
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = pathlib.Path(tmp) / "rows.json"
+        cmd = [PYTHON, str(script), *map(str, args), "--json", str(path)]
+        rc = subprocess.run(cmd, check=False).returncode
+        if rc != 0 or not path.exists():
+            return None, rc
+        return json.loads(path.read_text()), rc
+
+
 def dump_rows(path, rows):
     """Write result rows as JSON when a path is given (the scripts' --json option)."""
     if path:

@@ -13,11 +13,16 @@ a few lengths (one program each).
     python experiments/mpc_bench.py            # R19 C and the doorway (minutes)
     python experiments/mpc_bench.py --quick    # 3 replans of a small R19 B (tests)
     python experiments/mpc_bench.py --json rows.json
+    python experiments/mpc_bench.py --case "R19 C" --variant defaults   # one row
+
+The full run flies each case and variant in a child process of its own
+(`common.child_json`): one process would map more compiled programs than the kernel allows.
 """
 
 from __future__ import annotations
 
 import argparse
+import pathlib
 
 import common
 import numpy as np
@@ -35,6 +40,7 @@ VARIANTS = {
     "budget 15": {("mpc", "replan"): "budget", ("mpc", "outer_iterations"): 15},
     "cold replans": {("mpc", "warm_start"): False},
 }
+SCRIPT = pathlib.Path(__file__).resolve()
 QUICK_CASE = {
     "R19 B small": (
         "r19_3di_3d",
@@ -75,17 +81,31 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", help="write the rows to this file")
+    ap.add_argument("--case", choices=tuple(CASES), help="only this case (in this process)")
+    ap.add_argument("--variant", choices=tuple(VARIANTS), help="only this variant")
     args = ap.parse_args(argv)
     cache.enable_compilation_cache()
     cases = QUICK_CASE if args.quick else CASES
     overlays = QUICK_OVERLAYS if args.quick else ()
-    rows = []
-    for case, (name, overrides) in cases.items():
-        for variant, extra in VARIANTS.items():
-            config = common.load(name, overlays, {**overrides, **extra})
+    runs = [(c, v) for c in cases for v in VARIANTS]
+    if args.case or args.variant:
+        runs = [(c, v) for c, v in runs if args.case in (None, c) and args.variant in (None, v)]
+    in_process = args.quick or len(runs) == 1
+    rows, failed = [], []
+    for case, variant in runs:
+        if in_process:
+            name, overrides = cases[case]
+            config = common.load(name, overlays, {**overrides, **VARIANTS[variant]})
             cl = jaxadmm.mpc(config, cold_reference=variant == "defaults")
             rows.append(row(case, variant, cl))
-            print(rows[-1], flush=True)
+        else:
+            out, rc = common.child_json(SCRIPT, ["--case", case, "--variant", variant])
+            if out is None:
+                print(f"{case}, {variant}: the child process failed (exit status {rc})")
+                failed.append(f"{case}, {variant}")
+                continue
+            rows += out
+        print(rows[-1], flush=True)
     header = [
         "case",
         "variant",
@@ -116,6 +136,8 @@ def main(argv=None):
     ]
     fmt = lambda v: f"{v:.3g}" if isinstance(v, float) else str(v)
     print(common.markdown_table(header, [[fmt(r[k]) for k in keys] for r in rows]))
+    if failed:
+        print(f"No rows (the child process failed): {'; '.join(failed)}")
     if args.json:
         common.dump_rows(args.json, rows)
     return rows
