@@ -98,6 +98,7 @@ def main(argv=None):
             config = common.load(name, overlays, {**overrides, **VARIANTS[variant]})
             cl = jaxadmm.mpc(config, cold_reference=variant == "defaults")
             rows.append(row(case, variant, cl))
+            print(rows[-1], flush=True)
         else:
             out, rc = common.child_json(SCRIPT, ["--case", case, "--variant", variant])
             if out is None:
@@ -105,7 +106,6 @@ def main(argv=None):
                 failed.append(f"{case}, {variant}")
                 continue
             rows += out
-        print(rows[-1], flush=True)
     header = [
         "case",
         "variant",
