@@ -81,7 +81,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", help="write the rows to this file")
-    ap.add_argument("--case", choices=tuple(CASES), help="only this case (in this process)")
+    ap.add_argument("--case", choices=tuple(CASES), help="only this case")
     ap.add_argument("--variant", choices=tuple(VARIANTS), help="only this variant")
     args = ap.parse_args(argv)
     cache.enable_compilation_cache()
