@@ -16,7 +16,9 @@ has it off; the setting column reads "config's -> row's"):
 4. penalty schedule: "geometric" <-> "adaptive" (residual balancing, admm.Settings' defaults);
 5. order: method "admm-parallel" (agents first) instead of "admm";
 6. inner cost tolerance: <= 1e-5 (tight) -> 1e-3, otherwise -> 1e-6;
-7. inexact inner solves: solver.inner_max_iterations 5, inner_first_max_iterations 100;
+7. inner caps: inexact inner solves (5 iterations, 100 in the first outer iteration: the
+   automatic caps of the plain coordination) <-> 100 in every outer iteration (the automatic
+   caps of the sensitivity coordination);
 8. the RAL20 paper's ADMM schedule (configs/overlays/ral20_paper_stop.toml, with the dual
    test kept on) as a bundle against the default schedule, which every config runs.
 
@@ -85,7 +87,7 @@ LEVERS = (
     "penalty schedule",
     "order",
     "inner tolerance",
-    "inexact inner",
+    "inner caps",
     "RAL20 paper schedule",
 )
 SCRIPT = pathlib.Path(__file__).resolve()
@@ -107,9 +109,10 @@ def _presolve_label(s):
     return s["presolve_cost"] if s["presolve"] else "off"
 
 
-def lever(name, s):
+def lever(name, s, caps=(5, 100)):
     """One lever relative to the baseline solver section s -> (setting, overrides, overlays),
-    or (setting, overrides, overlays, method) where it changes the method."""
+    or (setting, overrides, overlays, method) where it changes the method; caps: the
+    baseline's inner caps (every outer iteration, the first; `Config.inner_caps`)."""
     S = "solver"
     if name == "penalty hold":
         new = 0 if s["penalty_hold_iterations"] > 0 else 50
@@ -131,10 +134,18 @@ def lever(name, s):
         old = s["inner_cost_tolerance"]
         new = 1e-3 if old <= 1e-5 else 1e-6
         return f"{old:.0e} -> {new:.0e}", {(S, "inner_cost_tolerance"): new}, ()
-    if name == "inexact inner":
-        old = f"{s['inner_max_iterations']}/{s['inner_first_max_iterations'] or 'same'}"
-        overrides = {(S, "inner_max_iterations"): 5, (S, "inner_first_max_iterations"): 100}
-        return f"{old} -> 5/100 (cap/first cap)", overrides, ()
+    if name == "inner caps":
+        # inexact inner solves (the automatic caps of the plain coordination) <-> subproblems
+        # solved to their tolerance in every outer iteration; caps: the baseline's, resolved
+        cap, first = caps
+        new = (100, 0) if cap < 100 else (5, 100)
+        overrides = {(S, "inner_max_iterations"): new[0], (S, "inner_first_max_iterations"): new[1]}
+        label = f"{new[0]}/{new[1] or 'same'}"
+        return (
+            f"{cap}/{first if first != cap else 'same'} -> {label} (cap/first cap)",
+            overrides,
+            (),
+        )
     if name == "RAL20 paper schedule":  # its stop overlay's dual test is overridden back on
         return "ral20_paper_stop.toml", {}, (common.RAL20_PAPER_STOP,)
     raise ValueError(f"unknown lever {name!r}")
@@ -143,7 +154,10 @@ def lever(name, s):
 def variant(label, name, base):
     """The config and method of lever `name` on problem `label` -> (setting, config, method),
     or None where the lever would not change the baseline config `base`."""
-    setting, overrides, overlays, method = (*lever(name, base.solver), "admm")[:4]
+    setting, overrides, overlays, method = (
+        *lever(name, base.solver, base.inner_caps("admm")),
+        "admm",
+    )[:4]
     config_name = PROBLEMS[label][0]
     all_overrides = baseline_overrides(label)
     all_overrides.update(overrides)

@@ -84,10 +84,10 @@ def main(argv=None):
             )
         )
 
+    caps = config.inner_caps(config.solver["method"])
     print(
         f"{config.name}: {config.problem['num_agents']} {config.problem['agent']}s, "
-        f"N = {config.problem['knots']}, inner caps {config.solver['inner_max_iterations']} "
-        f"(first {config.solver['inner_first_max_iterations']}), max outer "
+        f"N = {config.problem['knots']}, inner caps {caps[0]} (first {caps[1]}), max outer "
         f"{config.solver['max_outer_iterations']}; serial loop: compile {loop_compile:.1f} s, "
         f"{M} solves in {loop_wall:.1f} s wall"
     )

@@ -184,9 +184,7 @@ def run(config, on=True, s0=0.3, phi=1.05, start=0, beta=1.0, terms="both", max_
             team, data, guess.UL, guess.UA, settings, presolve=solver.presolve_mode(config)
         )
         it = tuple(state.state)[:6]
-        inner_max = max(
-            config.solver["inner_max_iterations"], config.solver["inner_first_max_iterations"]
-        )
+        inner_max = max(config.inner_caps("admm"))
         step = make_step(team, settings, inner_max, beta, start, on, terms)
         dtype = it[0].dtype
         H = jnp.zeros((it[0].shape[0], team.dim), dtype)

@@ -73,6 +73,17 @@ def test_levers_turn_the_config_s_setting_the_other_way():
     loose = {**door.solver, "inner_cost_tolerance": 1e-4}
     assert ac.lever("inner tolerance", loose)[0] == "1e-04 -> 1e-06"
     assert ac.lever("penalty schedule", B.solver)[1] == {("solver", "penalty_schedule"): "adaptive"}
+    # inner caps: plain ADMM's inexact inner solves <-> the sensitivity coordination's solved ones
+    for label, base in (("R19 B", B), ("doorway", door)):  # the doorway: position copies, plain
+        setting, config, _ = ac.variant(label, "inner caps", base)
+        assert setting == "5/100 -> 100/same (cap/first cap)"
+        assert config.inner_caps("admm") == (100, 100)
+    setting, overrides, _ = ac.lever("inner caps", door.solver, (100, 100))
+    assert setting == "100/same -> 5/100 (cap/first cap)"
+    assert overrides == {
+        ("solver", "inner_max_iterations"): 5,
+        ("solver", "inner_first_max_iterations"): 100,
+    }
     # the paper's schedule is a bundle; the baseline's dual test still holds after it
     setting, config, _ = ac.variant("doorway", "RAL20 paper schedule", door)
     assert setting == "ral20_paper_stop.toml" and config.solver["dual_tolerance"] == 1e-3

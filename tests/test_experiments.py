@@ -226,9 +226,10 @@ def test_sensitivity_admm_quick():
     assert [r["outer"] for r in rows] == [sa.QUICK_OUTER] * 3
     assert all(math.isfinite(r["cost"]) for r in rows)
     _, config = sa.generated_config(sa.QUICK_TEAM, {"solver": {"max_outer_iterations": 3}})
-    # without the sensitivities the host loop is ADMM's own (load first, no coordination): the
-    # same iterates
-    ref = jaxadmm.solve(config.replace(solver={"coordination": "none"}), "admm")
+    # without the sensitivities the host loop is ADMM's own (load first, no coordination, the
+    # coordination's inner caps): the same iterates
+    plain = {"coordination": "none", "inner_max_iterations": 100}
+    ref = jaxadmm.solve(config.replace(solver=plain), "admm")
     np.testing.assert_allclose(rows[0]["costs"], ref.history["cost"][:3], rtol=1e-8)
     # with the agents' term from the first outer iteration it is the package's coordinated
     # solve (`jaxadmm/team/sensitivity.py`, compiled into ADMM's step)

@@ -107,6 +107,22 @@ def test_auto_turns_it_on_only_for_the_tension_model_without_copies():
     assert off.coordination("admm") == "none"
 
 
+def test_the_automatic_inner_caps_follow_the_coordination():
+    tension, *_ = tension_team()
+    # the coordination's first-order term needs solved subproblems; plain ADMM takes inexact ones
+    assert tension.inner_caps("admm") == (100, 100)
+    assert tension.inner_caps("admm-parallel") == (5, 100)
+    off, *_ = tension_team(["solver.coordination=none"])
+    assert off.inner_caps("admm") == (5, 100)
+    assert solver.admm_settings(off).inner_iterations == 5
+    assert solver.admm_static(off, "admm")["inner_max_iterations"] == 100
+    # an explicit cap holds under either coordination; the first cap defaults to it
+    fixed, *_ = tension_team(["solver.inner_max_iterations=20"])
+    assert fixed.inner_caps("admm") == fixed.inner_caps("admm-parallel") == (20, 20)
+    first, *_ = tension_team(["solver.inner_first_max_iterations=30"])
+    assert first.inner_caps("admm") == (100, 30) and first.inner_caps("admm-parallel") == (5, 30)
+
+
 @pytest.mark.parametrize(
     "overrides, match",
     [

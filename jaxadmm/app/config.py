@@ -44,6 +44,13 @@ MPC_REPLANS = ("tolerance", "budget")
 DEFAULT_CONFIG = "r19_3quad"
 QUADROTOR_BODY_RADIUS = 0.275  # m: arm length plus a propeller radius, for formation spacing
 DEFAULT_GOAL_DISTANCE = 10.0  # m along +x from the load's start: the default formation.load_goal
+# ADMM's iLQR caps per subproblem where solver.inner_max_iterations is 0 (automatic): inexact
+# inner solves for the plain coordination, solved subproblems for the sensitivity coordination
+# (its first-order term is the sensitivity of a solved load problem), and the first outer
+# iteration's cap where solver.inner_first_max_iterations is 0 too
+INNER_CAP_PLAIN = 5
+INNER_CAP_SENSITIVITY = 100
+INNER_CAP_FIRST = 100
 
 
 class ConfigError(ValueError):
@@ -188,9 +195,22 @@ SCHEMA: dict[str, dict[str, Field]] = {
             doc="ADMM: initial penalty of the force (or tension) "
             "equality rows relative to penalty_initial",
         ),
-        "inner_max_iterations": F("int", 100, low=1, high=100000),
+        "inner_max_iterations": F(
+            "int",
+            0,
+            low=0,
+            high=100000,
+            doc=f"ADMM: iLQR cap per subproblem and outer iteration (0: automatic, "
+            f"{INNER_CAP_PLAIN} with the coordination 'none', {INNER_CAP_SENSITIVITY} with "
+            f"'sensitivity')",
+        ),
         "inner_first_max_iterations": F(
-            "int", 0, low=0, high=100000, doc="cap of the first outer iteration (0: the same)"
+            "int",
+            0,
+            low=0,
+            high=100000,
+            doc=f"ADMM: cap of the first outer iteration (0: inner_max_iterations, or "
+            f"{INNER_CAP_FIRST} where that is automatic)",
         ),
         "inner_cost_tolerance": F("float", 1e-6, **POS),
         "initial_guess": F("str", "static", choices=GUESSES),
@@ -596,6 +616,26 @@ class Config:
         p = self.problem
         return p["cable_model"] == "force" and p["cable_direction"] == "free"
 
+    @property
+    def admm_method(self) -> str:
+        """The ADMM method of a solve that needs one (a closed loop's replans, the ADMM
+        settings of a joint config): "admm-parallel" where solver.method is, else "admm"."""
+        return "admm-parallel" if self.solver["method"] == "admm-parallel" else "admm"
+
+    def inner_caps(self, method: str) -> tuple[int, int]:
+        """ADMM's iLQR caps per subproblem (every outer iteration, the first one) for `method`:
+        solver.inner_max_iterations, where 0 is INNER_CAP_PLAIN with the coordination "none"
+        and INNER_CAP_SENSITIVITY with "sensitivity" (`coordination`); and
+        solver.inner_first_max_iterations, where 0 is that cap, or INNER_CAP_FIRST where the
+        cap is automatic."""
+        s = self.solver
+        cap, first = s["inner_max_iterations"], s["inner_first_max_iterations"]
+        if cap == 0:
+            sensitivity = self.coordination(method) == "sensitivity"
+            cap = INNER_CAP_SENSITIVITY if sensitivity else INNER_CAP_PLAIN
+            return cap, first or max(cap, INNER_CAP_FIRST)
+        return cap, first or cap
+
     def coordination(self, method: str) -> str:
         """The ADMM coordination `method` runs with: solver.coordination, where "auto" is
         "sensitivity" for method "admm" on the tension model without position copies, else
@@ -998,8 +1038,6 @@ def _check_consistency(source, c):
                     f"than the minimum separation {sep:g} m{why}",
                 )
     s = c["solver"]
-    if s["inner_first_max_iterations"] > 0 and s["inner_first_max_iterations"] < 1:
-        _fail(source, "solver.inner_first_max_iterations", "must be 0 or >= 1")
     if s["coordination"] == "sensitivity" and not _sensitivity_applies(c["problem"], s):
         _fail(
             source,

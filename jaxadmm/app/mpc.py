@@ -229,8 +229,7 @@ def replan_static(config: Config, warm: bool) -> tuple:
     """The static arguments of a replan's `admm.solve` (sorted items): the config's, the
     order of its method (admm-parallel: agents first; every other method: ADMM load first),
     mpc.outer_iterations for the warm replans."""
-    method = "admm-parallel" if config.solver["method"] == "admm-parallel" else "admm"
-    s = dict(admm_static(config, method))
+    s = dict(admm_static(config, config.admm_method))
     if warm:
         s["max_outer_iterations"] = config.mpc["outer_iterations"]
     s["store_iterates"] = False

@@ -83,8 +83,11 @@ class Solution:
         return self.config.load_goal(start=self.load_states[0, :d]).tolist()
 
 
-def admm_settings(config: Config) -> admm.Settings:
+def admm_settings(config: Config, method: str | None = None) -> admm.Settings:
+    """ADMM's numeric settings for `method` (default `Config.admm_method`), the inner caps
+    resolved for its coordination (`Config.inner_caps`)."""
     s = config.solver
+    cap, first = config.inner_caps(method or config.admm_method)
     return admm.Settings(
         constraint_tolerance=s["constraint_tolerance"],
         dual_tolerance=s["dual_tolerance"],
@@ -94,8 +97,8 @@ def admm_settings(config: Config) -> admm.Settings:
         newton_penalty_ratio=s["newton_penalty_ratio"],
         penalty_hold=s["penalty_hold_iterations"],
         inner=ilqr.Settings(cost_tolerance=s["inner_cost_tolerance"]),
-        inner_iterations=s["inner_max_iterations"],
-        inner_first_iterations=s["inner_first_max_iterations"] or s["inner_max_iterations"],
+        inner_iterations=cap,
+        inner_first_iterations=first,
         sensitivity_penalty_initial=s["sensitivity_penalty_initial"],
         sensitivity_weight=s["sensitivity_weight"],
         sensitivity_start=s["sensitivity_start"],
@@ -149,7 +152,7 @@ def admm_static(config: Config, method: str, progress: Callable | None = None) -
         order="load_first" if method == "admm" else "agents_first",
         schedule=s["penalty_schedule"],
         max_outer_iterations=s["max_outer_iterations"],
-        inner_max_iterations=max(s["inner_max_iterations"], s["inner_first_max_iterations"]),
+        inner_max_iterations=max(config.inner_caps(method)),
         store_iterates=s["store_iterates"],
         progress=progress,
         presolve=presolve_mode(config),
@@ -269,7 +272,7 @@ def _solve(
         sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings, tol)
         return rounds_solution(config, jax.tree.map(np.asarray, sol), t_solve, t_compile)
     if method != "joint":
-        settings = admm_settings(config)
+        settings = admm_settings(config, method)
         static = dict(admm_static(config, method, progress), agent_mesh=mesh)
         compiled, t_compile = _timed_compile(
             "admm.solve",

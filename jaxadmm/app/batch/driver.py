@@ -90,7 +90,7 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
     samples = sample_formations(config, num, seed)
     configs = problem_configs(config, samples)
     C = chunk_shape(num, chunk_size, len(devs))
-    settings = solver.admm_settings(config)
+    settings = solver.admm_settings(config, method)
     static = solver.admm_static(config, method, progress=False)
     team = build.from_config(configs[0])[0]
     put = placer(devs)
