@@ -289,6 +289,17 @@ def test_cli_mpc_bad_steps(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_replans_solve_their_subproblems_where_the_caps_are_automatic():
+    c = config()
+    assert c.solver["inner_max_iterations"] == 0 and c.inner_caps("admm") == (5, 100)
+    r = mpc.replan_config(c)
+    # warm replans start at the previous plan's penalties: inexact inner solves diverge there
+    assert r.inner_caps("admm") == (100, 100)
+    assert mpc.replan_static(r, True) == mpc.replan_static(c, True)  # one static loop bound
+    explicit = config("solver.inner_max_iterations=7")
+    assert mpc.replan_config(explicit) is explicit
+
+
 def test_plants_are_named_once():
     from jaxadmm.app.config import SCHEMA
 

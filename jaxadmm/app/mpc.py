@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxadmm.app import build, cache
-from jaxadmm.app.config import Config, ConfigError
+from jaxadmm.app.config import INNER_CAP_SENSITIVITY, Config, ConfigError
 from jaxadmm.app.solve import admm_settings, admm_static
 from jaxadmm.core.status import Status
 from jaxadmm.team import admm, receding
@@ -225,6 +225,17 @@ def _flyer(team: tm.Team, plant: str, integrator: str, substeps: int, batched: b
     return jax.jit(jax.vmap(run, in_axes=(None, 0, 0, 0, 0, 0)) if batched else run)
 
 
+def replan_config(config: Config) -> Config:
+    """The config the closed loop replans with: `config`, where the inner caps are automatic
+    (solver.inner_max_iterations 0) with the caps of solved subproblems
+    (INNER_CAP_SENSITIVITY in every outer iteration) under either coordination. A warm replan
+    starts at the previous plan's penalties with no hold, where plain ADMM's inexact inner
+    solves let the loop diverge."""
+    if config.solver["inner_max_iterations"] != 0:
+        return config
+    return config.replace(solver={"inner_max_iterations": INNER_CAP_SENSITIVITY})
+
+
 def replan_static(config: Config, warm: bool) -> tuple:
     """The static arguments of a replan's `admm.solve` (sorted items): the config's, the
     order of its method (admm-parallel: agents first; every other method: ADMM load first),
@@ -328,6 +339,7 @@ def _split(S: int, tree) -> list:
 
 def _run(config: Config, steps: int, progress, cold_reference: bool, S: int) -> list:
     """The closed loops of S scenarios in lock step (S = 1: unbatched programs). -> list."""
+    config = replan_config(config)
     m, p = config.mpc, config.problem
     team, data, guess = build.from_config(config)
     N, s = p["knots"], knots_per_period(config)
