@@ -5,6 +5,7 @@ No solver here: a fake `Solution` with the real field layout stands in (fast, no
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -412,6 +413,7 @@ def test_summary_from_solution_fields(tmp_path):
         "method",
         "coordination",
         "coordination_fallback",
+        "inner_caps",
         "outer_iterations",
         "solve_time_s",
         "compile_time_s",
@@ -429,6 +431,9 @@ def test_summary_from_solution_fields(tmp_path):
     ]
     assert out["load_start"] == [0.5] * d and out["config"] == config.name
     assert out["overlays"] == []
+    # the doorway has position copies: plain ADMM, the automatic inexact inner solves
+    assert out["coordination"] == "none" and out["inner_caps"] == [5, 100]
+    assert io.summary(dataclasses.replace(sol, method="joint"))["inner_caps"] is None
     assert (out["model"]["num_agents"], out["model"]["N"]) == (b, N)
     assert len(out["obstacles"]) == len(config.obstacles["vertical"] or []) + len(
         config.obstacles["horizontal"] or []

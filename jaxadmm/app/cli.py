@@ -163,10 +163,12 @@ def stop_line(tests: dict) -> str:
     return "stop tests: " + "; ".join(items)
 
 
-def inner_line(stops: dict) -> str:
-    """One line with how the inner solves ended (summary.json's "inner_stops")."""
+def inner_line(stops: dict, caps: list | None = None) -> str:
+    """One line with how the inner solves ended (summary.json's "inner_stops") and, for ADMM,
+    their caps (summary.json's "inner_caps": every outer iteration, the first)."""
     items = ", ".join(f"{label} {n}" for label, n in stops.items()) or "none"
-    return f"inner solves: {items}"
+    capped = f" (caps {caps[0]}, first outer iteration {caps[1]})" if caps else ""
+    return f"inner solves{capped}: {items}"
 
 
 def optimality_line(test: dict | None) -> str:
@@ -238,14 +240,15 @@ def cmd_solve(args) -> int:
         if live is not None:
             live.close()
         return _error(f"{out}: cannot write results: {e}")
+    summary = sol.summary()
     print(
         f"  status {sol.status}; outer iterations {sol.outer_iterations}; cost {sol.cost:.6f};"
         f" max|c| {sol.max_violation:.2e}; cable length error {sol.max_cable_length_error_m:.2e}"
         f" m\n  compile {sol.compile_time_s:.2f} s, solve {sol.solve_time_s * 1e3:.1f} ms"
         f"\n  {stop_line(sol.stop_tests)}"
-        f"\n  {inner_line(sol.inner_stops)}"
+        f"\n  {inner_line(sol.inner_stops, summary['inner_caps'])}"
         f"\n  {optimality_line(sol.optimality)}"
-        f"\n  {cable_line(sol.summary()['cables'])}"
+        f"\n  {cable_line(summary['cables'])}"
         f"\n  wrote {out}/ (result.npz, summary.json, trajectories.png, violation.png)",
         flush=True,
     )

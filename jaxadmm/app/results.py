@@ -203,6 +203,14 @@ def result_arrays(solution) -> dict:
     return arrays
 
 
+def _inner_caps(config, method: str):
+    """ADMM's iLQR caps per subproblem [every outer iteration, the first] as resolved
+    (`Config.inner_caps`), or None for the joint and rounds methods (their own caps)."""
+    if method not in ("admm", "admm-parallel"):
+        return None
+    return list(config.inner_caps(method))
+
+
 def summary(solution) -> dict:
     """The summary.json object of a `Solution`, built from its fields and its config.
 
@@ -226,6 +234,7 @@ def summary(solution) -> dict:
         "method": solution.method,
         "coordination": config.coordination(solution.method),
         "coordination_fallback": getattr(solution, "coordination_fallback", None),
+        "inner_caps": _inner_caps(config, solution.method),
         "outer_iterations": solution.outer_iterations,
         "solve_time_s": solution.solve_time_s,
         "compile_time_s": solution.compile_time_s,
