@@ -19,7 +19,9 @@ has it off; the setting column reads "config's -> row's"):
 7. inner caps: inexact inner solves (5 iterations, 100 in the first outer iteration: the
    automatic caps of the plain coordination) <-> 100 in every outer iteration (the automatic
    caps of the sensitivity coordination);
-8. the RAL20 paper's ADMM schedule (configs/overlays/ral20_paper_stop.toml, with the dual
+8. first-knot penalty: the resolved solver.first_knot_penalty_ratio (automatic: 10 on the
+   force model, 1 on the tension model) -> 1 where it is above 1, else -> 10;
+9. the RAL20 paper's ADMM schedule (configs/overlays/ral20_paper_stop.toml, with the dual
    test kept on) as a bundle against the default schedule, which every config runs.
 
 Joint optimum per problem: the lower cost of the converged ones among (a) the joint AL-iLQR
@@ -88,6 +90,7 @@ LEVERS = (
     "order",
     "inner tolerance",
     "inner caps",
+    "first-knot penalty",
     "RAL20 paper schedule",
 )
 SCRIPT = pathlib.Path(__file__).resolve()
@@ -109,10 +112,11 @@ def _presolve_label(s):
     return s["presolve_cost"] if s["presolve"] else "off"
 
 
-def lever(name, s, caps=(5, 100)):
+def lever(name, s, caps=(5, 100), ratio=1.0):
     """One lever relative to the baseline solver section s -> (setting, overrides, overlays),
     or (setting, overrides, overlays, method) where it changes the method; caps: the
-    baseline's inner caps (every outer iteration, the first; `Config.inner_caps`)."""
+    baseline's inner caps (every outer iteration, the first; `Config.inner_caps`); ratio: its
+    first-knot penalty ratio (`Config.first_knot_ratio`)."""
     S = "solver"
     if name == "penalty hold":
         new = 0 if s["penalty_hold_iterations"] > 0 else 50
@@ -146,6 +150,9 @@ def lever(name, s, caps=(5, 100)):
             overrides,
             (),
         )
+    if name == "first-knot penalty":
+        new = 1.0 if ratio > 1.0 else 10.0
+        return f"{ratio:g} -> {new:g}", {(S, "first_knot_penalty_ratio"): new}, ()
     if name == "RAL20 paper schedule":  # its stop overlay's dual test is overridden back on
         return "ral20_paper_stop.toml", {}, (common.RAL20_PAPER_STOP,)
     raise ValueError(f"unknown lever {name!r}")
@@ -155,7 +162,7 @@ def variant(label, name, base):
     """The config and method of lever `name` on problem `label` -> (setting, config, method),
     or None where the lever would not change the baseline config `base`."""
     setting, overrides, overlays, method = (
-        *lever(name, base.solver, base.inner_caps("admm")),
+        *lever(name, base.solver, base.inner_caps("admm"), base.first_knot_ratio()),
         "admm",
     )[:4]
     config_name = PROBLEMS[label][0]

@@ -122,6 +122,36 @@ def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
     np.testing.assert_allclose(sol.mu.eq.stage[..., :-1], 2.5e-3 * 16)
 
 
+def test_the_first_knot_coupling_rows_take_their_penalty_ratio_from_the_second_iteration():
+    config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")  # cables along themselves
+    team, data, guess = build.from_config(config)
+    settings = admm.Settings(
+        penalty_initial=1e-2,
+        newton_penalty_ratio=0.25,
+        first_knot_penalty_ratio=10.0,
+        penalty_hold=3,
+        penalty_scaling=2.0,
+        penalty_max=5e-2,
+        constraint_tolerance=0.0,
+    )
+    mu = admm.init(team, data, guess.UL, guess.UA, settings, 6).state.mu
+    assert mu.eq.align.shape[-1] == 3 and mu.ineq.pull.shape[-1] == 1  # cables along themselves
+    np.testing.assert_array_equal(mu.eq.stage[..., :-1], 2.5e-3)  # uniform in the first
+    np.testing.assert_array_equal(mu.eq.stage[..., -1], 1e-2)
+    sol = admm.solve(team, data, guess.UL, guess.UA, settings, max_outer_iterations=6)
+    # the largest row each outer iteration used: the first knot's ten times the others' from
+    # the second, held to the third, then doubled up to its own ceiling 10·penalty_max
+    np.testing.assert_allclose(sol.history.penalty, [1e-2, 1e-1, 1e-1, 2e-1, 4e-1, 5e-1])
+    mu = sol.mu
+    np.testing.assert_allclose(mu.eq.stage[:, 0, :-1], 4e-1)  # the force rows, grown ×16
+    np.testing.assert_allclose(mu.eq.stage[:, 1:, :-1], 4e-2)
+    for rows in (mu.eq.stage[..., -1:], mu.eq.align, mu.ineq.pull):  # capped
+        np.testing.assert_allclose(rows[:, 0], 5e-1)
+        np.testing.assert_allclose(rows[:, 1:], 5e-2)
+    for rows in (mu.eq.terminal, mu.eq.goal_load, mu.eq.goal_agents, mu.ineq.agents):
+        np.testing.assert_allclose(rows, 5e-2)  # rows without a first knot of coupling
+
+
 def test_a_block_that_stopped_without_moving_reads_no_zero_dual_residual():
     """R19 B as shipped: late in the run the agents' inner solves often stop converged at
     their first pass, declining a step within their tolerance. The block takes that step

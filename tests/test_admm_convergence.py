@@ -84,6 +84,11 @@ def test_levers_turn_the_config_s_setting_the_other_way():
         ("solver", "inner_max_iterations"): 5,
         ("solver", "inner_first_max_iterations"): 100,
     }
+    # first-knot penalty: the force model's stiffer first knot <-> uniform penalties
+    setting, config, _ = ac.variant("R19 B", "first-knot penalty", B)
+    assert setting == "10 -> 1" and config.first_knot_ratio() == 1.0
+    setting, config, _ = ac.variant("doorway", "first-knot penalty", door)
+    assert setting == "1 -> 10" and config.first_knot_ratio() == 10.0
     # the paper's schedule is a bundle; the baseline's dual test still holds after it
     setting, config, _ = ac.variant("doorway", "RAL20 paper schedule", door)
     assert setting == "ral20_paper_stop.toml" and config.solver["dual_tolerance"] == 1e-3

@@ -936,6 +936,7 @@ def _report_sets(*schedule):
     relaxed = ["problem.cable_direction=free", "limits.taut_cables=false", "solver.method=admm"]
     undone = [
         "solver.newton_penalty_ratio=1.0",
+        "solver.first_knot_penalty_ratio=1.0",
         "solver.penalty_hold_iterations=0",
         "solver.penalty_max=1e8",
         "solver.presolve=false",
@@ -982,6 +983,7 @@ SHIPPED_OVERLAYS = {
             "solver.dual_tolerance=1e6",
             "solver.penalty_initial=1.0",
             "solver.newton_penalty_ratio=1.0",
+            "solver.first_knot_penalty_ratio=1.0",
             "solver.penalty_hold_iterations=0",
             "solver.penalty_scaling=2.0",
             "solver.penalty_max=100.0",

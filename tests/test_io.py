@@ -414,6 +414,7 @@ def test_summary_from_solution_fields(tmp_path):
         "coordination",
         "coordination_fallback",
         "inner_caps",
+        "first_knot_penalty_ratio",
         "outer_iterations",
         "solve_time_s",
         "compile_time_s",
@@ -433,7 +434,9 @@ def test_summary_from_solution_fields(tmp_path):
     assert out["overlays"] == []
     # the doorway has position copies: plain ADMM, the automatic inexact inner solves
     assert out["coordination"] == "none" and out["inner_caps"] == [5, 100]
-    assert io.summary(dataclasses.replace(sol, method="joint"))["inner_caps"] is None
+    assert out["first_knot_penalty_ratio"] == 1.0  # the tension model: uniform penalties
+    joint = io.summary(dataclasses.replace(sol, method="joint"))
+    assert joint["inner_caps"] is None and joint["first_knot_penalty_ratio"] is None
     assert (out["model"]["num_agents"], out["model"]["N"]) == (b, N)
     assert len(out["obstacles"]) == len(config.obstacles["vertical"] or []) + len(
         config.obstacles["horizontal"] or []

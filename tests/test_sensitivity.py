@@ -10,6 +10,7 @@ from conftest import CONFIGS
 
 import jaxadmm
 from jaxadmm.app import build
+from jaxadmm.app import config as config_module
 from jaxadmm.app import solve as solver
 from jaxadmm.core import ilqr
 from jaxadmm.team import admm, sensitivity, subproblems
@@ -121,6 +122,19 @@ def test_the_automatic_inner_caps_follow_the_coordination():
     assert fixed.inner_caps("admm") == fixed.inner_caps("admm-parallel") == (20, 20)
     first, *_ = tension_team(["solver.inner_first_max_iterations=30"])
     assert first.inner_caps("admm") == (100, 30) and first.inner_caps("admm-parallel") == (5, 30)
+
+
+def test_the_automatic_first_knot_ratio_follows_the_cable_model():
+    tension, *_ = tension_team()
+    force, *_ = tension_team(["problem.cable_model=force"])
+    # stiffer first knot on the force model, uniform penalties on the tension model
+    assert tension.first_knot_ratio() == 1.0
+    assert force.first_knot_ratio() == config_module.FIRST_KNOT_RATIO_FORCE > 1.0
+    assert solver.admm_settings(force).first_knot_penalty_ratio == force.first_knot_ratio()
+    fixed, *_ = tension_team(["solver.first_knot_penalty_ratio=3"])  # an explicit value holds
+    assert fixed.first_knot_ratio() == 3.0
+    with pytest.raises(jaxadmm.ConfigError, match="solver.first_knot_penalty_ratio"):
+        tension_team(["solver.first_knot_penalty_ratio=-1"])
 
 
 @pytest.mark.parametrize(

@@ -51,6 +51,10 @@ DEFAULT_GOAL_DISTANCE = 10.0  # m along +x from the load's start: the default fo
 INNER_CAP_PLAIN = 5
 INNER_CAP_SENSITIVITY = 100
 INNER_CAP_FIRST = 100
+# the first knot's coupling-row penalty relative to the second knot's where
+# solver.first_knot_penalty_ratio is 0 (automatic): stiffer on the force model, whose first
+# knot's Newton, alignment and pull rows carry ADMM's slowest mode; uniform on the tension model
+FIRST_KNOT_RATIO_FORCE = 10.0
 
 
 class ConfigError(ValueError):
@@ -194,6 +198,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
             **POS,
             doc="ADMM: initial penalty of the force (or tension) "
             "equality rows relative to penalty_initial",
+        ),
+        "first_knot_penalty_ratio": F(
+            "float",
+            0.0,
+            low=0.0,
+            doc="ADMM: from the second outer iteration on, the penalty of the first knot's "
+            "coupling rows relative to the second knot's (0: automatic, "
+            f"{FIRST_KNOT_RATIO_FORCE:g} on the force model, 1 on the tension model)",
         ),
         "inner_max_iterations": F(
             "int",
@@ -635,6 +647,15 @@ class Config:
             cap = INNER_CAP_SENSITIVITY if sensitivity else INNER_CAP_PLAIN
             return cap, first or max(cap, INNER_CAP_FIRST)
         return cap, first or cap
+
+    def first_knot_ratio(self) -> float:
+        """ADMM's penalty ratio of the first knot's coupling rows (`admm.first_knot_profile`):
+        solver.first_knot_penalty_ratio, where 0 is FIRST_KNOT_RATIO_FORCE on the force model
+        and 1 on the tension model."""
+        ratio = self.solver["first_knot_penalty_ratio"]
+        if ratio:
+            return ratio
+        return FIRST_KNOT_RATIO_FORCE if self.problem["cable_model"] == "force" else 1.0
 
     def coordination(self, method: str) -> str:
         """The ADMM coordination `method` runs with: solver.coordination, where "auto" is

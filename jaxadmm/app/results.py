@@ -235,6 +235,9 @@ def summary(solution) -> dict:
         "coordination": config.coordination(solution.method),
         "coordination_fallback": getattr(solution, "coordination_fallback", None),
         "inner_caps": _inner_caps(config, solution.method),
+        "first_knot_penalty_ratio": (
+            config.first_knot_ratio() if _inner_caps(config, solution.method) else None
+        ),
         "outer_iterations": solution.outer_iterations,
         "solve_time_s": solution.solve_time_s,
         "compile_time_s": solution.compile_time_s,

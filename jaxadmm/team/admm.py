@@ -15,7 +15,11 @@ feasible in a few iterations and creeps toward stationarity, its inner solves st
 small penalties the multipliers move the bodies to the optimum quickly, but feasibility is
 slow. Hence `penalty_hold`: outer iterations at small initial penalties (the Newton rows, the
 stiffest coupling, smaller still: `newton_penalty_ratio`), then the geometric growth to
-feasibility from multipliers that are already close.
+feasibility from multipliers that are already close. The first knot's coupling rows (the
+Newton, alignment and pull rows between the fixed initial states, linear in the two blocks'
+controls alone) carry the split's slowest mode: from the second outer iteration on, their
+penalties are `first_knot_penalty_ratio` times the second knot's (`first_knot_profile`; the
+first outer iteration, the long warm-up solve from the initial guess, keeps them uniform).
 
 Order "agents_first" (R19 Algorithm 2, "parallel") solves the agents against the previous load
 first. Primal residual: max|c|. Dual residual (Boyd et al., in constraint space): the change of
@@ -87,6 +91,9 @@ class Settings(NamedTuple):
     inner_iterations / inner_first_iterations: iLQR caps per subproblem and outer iteration.
     newton_penalty_ratio: the initial penalty of the Newton rows (force or tension equality of
     each cable) is penalty_initial·ratio; every other row starts at penalty_initial.
+    first_knot_penalty_ratio: from the second outer iteration on, the first knot's coupling
+    rows (stage, alignment, pull) have this times the second knot's penalty
+    (`first_knot_profile`).
     penalty_hold: the penalties stay at their initial values for this many outer iterations
     before the schedule changes them (see the module docstring).
     Adaptive penalty (schedule "adaptive"): if primal > balance·dual·scale, μ ← μ·adapt_factor;
@@ -106,6 +113,7 @@ class Settings(NamedTuple):
     penalty_scaling: Any = 1.1
     penalty_max: Any = 100.0
     newton_penalty_ratio: Any = 0.03
+    first_knot_penalty_ratio: Any = 1.0
     penalty_hold: Any = 50
     lambda_max: Any = 1e8
     inner: ilqr.Settings = ilqr.Settings(cost_tolerance=1e-6)
@@ -257,6 +265,22 @@ def initial_penalties(settings: Settings, c, coordination: str = "none"):
     stage = mu0.eq.stage
     stage = stage.at[..., :-1].set(stage[..., :-1] * settings.newton_penalty_ratio)
     return mu0._replace(eq=mu0.eq._replace(stage=stage))
+
+
+def first_knot_profile(mu, settings: Settings):
+    """mu (`Duals`) with the first stage knot (axis 1) of the coupling rows stage (b, N-1, nc),
+    align (b, N-1, na) and pull (b, N-1, 1) set to first_knot_penalty_ratio times the second
+    knot's (unchanged with a single stage knot)."""
+
+    def at0(a):
+        if a.shape[1] < 2:
+            return a
+        return a.at[:, :1].set(a[:, 1:2] * settings.first_knot_penalty_ratio)
+
+    e, h = mu.eq, mu.ineq
+    return mu._replace(
+        eq=e._replace(stage=at0(e.stage), align=at0(e.align)), ineq=h._replace(pull=at0(h.pull))
+    )
 
 
 def init(
@@ -455,6 +479,7 @@ def _outer(
     factor = jnp.where(held, 1.0, factor)
     changes = jnp.where(held, s.changes, changes)
     mu = jax.tree.map(lambda m: jnp.minimum(m * factor, settings.penalty_max), s.mu)
+    mu = first_knot_profile(mu, settings)
 
     ul, ua = model_controls(team, L.U, A.U)
     cost = tm.team_cost(team, data, L.X, ul, A.X, ua)
