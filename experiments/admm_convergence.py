@@ -59,6 +59,7 @@ import numpy as np
 
 from jaxadmm.app import build
 from jaxadmm.app import solve as solver
+from jaxadmm.app.config import FIRST_KNOT_RATIO_FORCE
 from jaxadmm.team import admm, optimality
 
 common.enable_x64()
@@ -151,7 +152,7 @@ def lever(name, s, caps=(5, 100), ratio=1.0):
             (),
         )
     if name == "first-knot penalty":
-        new = 1.0 if ratio > 1.0 else 10.0
+        new = 1.0 if ratio > 1.0 else FIRST_KNOT_RATIO_FORCE
         return f"{ratio:g} -> {new:g}", {(S, "first_knot_penalty_ratio"): new}, ()
     if name == "RAL20 paper schedule":  # its stop overlay's dual test is overridden back on
         return "ral20_paper_stop.toml", {}, (common.RAL20_PAPER_STOP,)

@@ -203,14 +203,6 @@ def result_arrays(solution) -> dict:
     return arrays
 
 
-def _inner_caps(config, method: str):
-    """ADMM's iLQR caps per subproblem [every outer iteration, the first] as resolved
-    (`Config.inner_caps`), or None for the joint and rounds methods (their own caps)."""
-    if method not in ("admm", "admm-parallel"):
-        return None
-    return list(config.inner_caps(method))
-
-
 def summary(solution) -> dict:
     """The summary.json object of a `Solution`, built from its fields and its config.
 
@@ -224,6 +216,7 @@ def summary(solution) -> dict:
     d = solution.load_states.shape[1] // 2
     model = model_summary(config)
     arrays = {k: getattr(solution, k) for k in TRAJECTORY_ARRAYS}
+    admm_method = solution.method in ("admm", "admm-parallel")
     return {
         "status": solution.status,
         "converged": solution.converged,
@@ -234,10 +227,10 @@ def summary(solution) -> dict:
         "method": solution.method,
         "coordination": config.coordination(solution.method),
         "coordination_fallback": getattr(solution, "coordination_fallback", None),
-        "inner_caps": _inner_caps(config, solution.method),
-        "first_knot_penalty_ratio": (
-            config.first_knot_ratio() if _inner_caps(config, solution.method) else None
-        ),
+        # ADMM's resolved iLQR caps [every outer iteration, the first] and first-knot ratio;
+        # None for the joint and rounds methods (settings of their own)
+        "inner_caps": list(config.inner_caps(solution.method)) if admm_method else None,
+        "first_knot_penalty_ratio": config.first_knot_ratio() if admm_method else None,
         "outer_iterations": solution.outer_iterations,
         "solve_time_s": solution.solve_time_s,
         "compile_time_s": solution.compile_time_s,
