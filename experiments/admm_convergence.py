@@ -21,7 +21,11 @@ has it off; the setting column reads "config's -> row's"):
    caps of the sensitivity coordination);
 8. first-knot penalty: the resolved solver.first_knot_penalty_ratio (automatic: 10 on the
    force model, 1 on the tension model) -> 1 where it is above 1, else -> 10;
-9. the RAL20 paper's ADMM schedule (configs/overlays/ral20_paper_stop.toml, with the dual
+9. agent start (quadrotor teams): the resolved solver.presolve_agents (automatic: "tracking"
+   on the force model, "rollout" on the tension model) toggled between "tracking" and
+   "rollout" (the agents' controls after the presolve: tracking the carried formation, or
+   level thrust);
+10. the RAL20 paper's ADMM schedule (configs/overlays/ral20_paper_stop.toml, with the dual
    test kept on) as a bundle against the default schedule, which every config runs.
 
 Joint optimum per problem: the lower cost of the converged ones among (a) the joint AL-iLQR
@@ -92,6 +96,7 @@ LEVERS = (
     "inner tolerance",
     "inner caps",
     "first-knot penalty",
+    "agent start",
     "RAL20 paper schedule",
 )
 SCRIPT = pathlib.Path(__file__).resolve()
@@ -113,11 +118,12 @@ def _presolve_label(s):
     return s["presolve_cost"] if s["presolve"] else "off"
 
 
-def lever(name, s, caps=(5, 100), ratio=1.0):
+def lever(name, s, caps=(5, 100), ratio=1.0, start="rollout"):
     """One lever relative to the baseline solver section s -> (setting, overrides, overlays),
     or (setting, overrides, overlays, method) where it changes the method; caps: the
     baseline's inner caps (every outer iteration, the first; `Config.inner_caps`); ratio: its
-    first-knot penalty ratio (`Config.first_knot_ratio`)."""
+    first-knot penalty ratio (`Config.first_knot_ratio`); start: its agent start
+    (`Config.agent_start`)."""
     S = "solver"
     if name == "penalty hold":
         new = 0 if s["penalty_hold_iterations"] > 0 else 50
@@ -154,6 +160,9 @@ def lever(name, s, caps=(5, 100), ratio=1.0):
     if name == "first-knot penalty":
         new = 1.0 if ratio > 1.0 else FIRST_KNOT_RATIO_FORCE
         return f"{ratio:g} -> {new:g}", {(S, "first_knot_penalty_ratio"): new}, ()
+    if name == "agent start":
+        new = "rollout" if start == "tracking" else "tracking"
+        return f"{start} -> {new}", {(S, "presolve_agents"): new}, ()
     if name == "RAL20 paper schedule":  # its stop overlay's dual test is overridden back on
         return "ral20_paper_stop.toml", {}, (common.RAL20_PAPER_STOP,)
     raise ValueError(f"unknown lever {name!r}")
@@ -161,9 +170,18 @@ def lever(name, s, caps=(5, 100), ratio=1.0):
 
 def variant(label, name, base):
     """The config and method of lever `name` on problem `label` -> (setting, config, method),
-    or None where the lever would not change the baseline config `base`."""
+    or None where the lever would not change the baseline config `base` (the agent start of a
+    team of point masses, whose carried start is exact)."""
+    if name == "agent start" and base.problem["agent"] != "quadrotor":
+        return None
     setting, overrides, overlays, method = (
-        *lever(name, base.solver, base.inner_caps("admm"), base.first_knot_ratio()),
+        *lever(
+            name,
+            base.solver,
+            base.inner_caps("admm"),
+            base.first_knot_ratio(),
+            base.agent_start(),
+        ),
         "admm",
     )[:4]
     config_name = PROBLEMS[label][0]

@@ -55,7 +55,13 @@ def main(argv=None):
     rows = []
     for m in sizes:
         r = batch.solve_batch(
-            config, m, seed=args.seed, chunk_size=m, devices=args.devices, progress=False
+            config,
+            m,
+            seed=args.seed,
+            chunk_size=m,
+            devices=args.devices,
+            progress=False,
+            scheduler="chunks",
         )
         loop_pps = m / loop_times[:m].sum()
         same = [a.status_code == b["status"] for a, b in zip(r.solutions, loop[:m])]

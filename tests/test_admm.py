@@ -12,6 +12,7 @@ import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.app import results as io
 from jaxadmm.app import solve as solver
+from jaxadmm.core import ilqr
 from jaxadmm.core.status import Status
 from jaxadmm.team import admm, duals, presolve, subproblems
 from jaxadmm.team import model as tm
@@ -194,6 +195,57 @@ def test_team_presolve_is_an_exact_rigid_team_motion(cable_model):
     cost = float(tm.team_cost(team, data, XL, UL, XA, UA))
     optimum, above = {"force": (3.434193, 1.001), "tension": (3.626145, 1.02)}[cable_model]
     assert optimum * (1 - 1e-6) <= cost <= optimum * above
+
+
+# the tracking start's distance to the carried formation at the last knot (measured 0.04 m,
+# R19 C; the first knots lag by up to 3.4 m: a level quadrotor must tilt before it can follow
+# a load that starts at once), and how far its cable inputs stay from the load's (measured
+# 0.11 N, of tensions near 5 N)
+TRACKING_END_M = 0.1
+TRACKING_CABLE_N = 0.2
+
+
+def test_the_tracking_start_flies_the_quadrotors_after_the_carried_formation():
+    """R19 C's team presolve (the shipped config): its level rollout ends metres from the carried formation; the
+    tracking start's controls roll out (each agent's own dynamics) exactly to its returned
+    trajectories, which end within TRACKING_END_M of the carried formation, the cable inputs
+    within TRACKING_CABLE_N of the load's; the load's trajectory and controls are untouched. Point
+    masses keep their carried start (exact already)."""
+    config = jaxadmm.load_config(CONFIGS / "r19_3quad.toml")
+    team, data, guess = build.from_config(config)
+    (XL, XA), UL, UA, _ = presolve.presolve_load(team, data, guess.UL, guess.UA, cost="team")
+    (XL2, XA2), UL2, UA2, _ = presolve.presolve_load(
+        team, data, guess.UL, guess.UA, cost="team", agent_start="tracking"
+    )
+    np.testing.assert_array_equal(XL2, XL)
+    np.testing.assert_array_equal(UL2, UL)
+    roll = jax.vmap(lambda d, x0, U: ilqr.rollout(team.agent_problem, d, x0, U))
+    np.testing.assert_allclose(roll(data.agents, data.x0_agents, UA2), XA2, rtol=0, atol=1e-10)
+    gap = lambda X: np.linalg.norm(np.asarray(X[:, :, :3] - XA[:, :, :3]), axis=-1)
+    assert gap(roll(data.agents, data.x0_agents, UA))[:, -1].min() > 5.0  # level: left behind
+    assert gap(XA2)[:, -1].max() < TRACKING_END_M
+    n = team.agent.n_act
+    np.testing.assert_allclose(UA2[..., n:], UA[..., n:], rtol=0, atol=TRACKING_CABLE_N)
+    di = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
+    team, data, guess = build.from_config(di)
+    a = presolve.presolve_load(team, data, guess.UL, guess.UA, cost="team")
+    b = presolve.presolve_load(team, data, guess.UL, guess.UA, cost="team", agent_start="tracking")
+    jax.tree.map(np.testing.assert_array_equal, a[:3], b[:3])
+    with pytest.raises(ValueError, match="agent_start"):
+        admm.init(team, data, guess.UL, guess.UA, presolve="team", agent_start="level")
+
+
+def test_the_automatic_agent_start_follows_the_cable_model():
+    config = jaxadmm.load_config(CONFIGS / "r19_3quad.toml")
+    assert config.solver["presolve_agents"] == "auto"
+    assert solver.admm_static(config, "admm")["agent_start"] == "tracking"
+    tension = config.replace(problem={"cable_model": "tension"})
+    assert tension.agent_start() == "rollout"
+    for start in ("rollout", "tracking"):  # an explicit start holds on both models
+        for c in (config, tension):
+            assert c.replace(solver={"presolve_agents": start}).agent_start() == start
+    with pytest.raises(jaxadmm.ConfigError, match="solver.presolve_agents"):
+        jaxadmm.load_config(CONFIGS / "r19_3quad.toml", ["solver.presolve_agents=level"])
 
 
 def test_presolve_cost_is_checked():

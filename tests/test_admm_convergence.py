@@ -58,8 +58,10 @@ def test_every_lever_changes_one_thing_and_keeps_the_budget(label):
         else:
             assert method == "admm" and changed, (label, name)
             assert "->" in setting or setting.endswith(".toml")
-    # every lever applies: no config carries a schedule of its own
-    assert names == list(ac.LEVERS)
+    # every lever applies (the agent start to quadrotor teams only): no config carries a
+    # schedule of its own
+    quadrotors = base.problem["agent"] == "quadrotor"
+    assert names == [n for n in ac.LEVERS if quadrotors or n != "agent start"]
 
 
 def test_levers_turn_the_config_s_setting_the_other_way():
@@ -89,6 +91,12 @@ def test_levers_turn_the_config_s_setting_the_other_way():
     assert setting == "10 -> 1" and config.first_knot_ratio() == 1.0
     setting, config, _ = ac.variant("doorway", "first-knot penalty", door)
     assert setting == "1 -> 10" and config.first_knot_ratio() == 10.0
+    # agent start: the quadrotors' tracking start <-> their level rollout
+    setting, config, _ = ac.variant("doorway", "agent start", door)  # the tension model
+    assert setting == "rollout -> tracking" and config.agent_start() == "tracking"
+    setting, config, _ = ac.variant("R19 C", "agent start", _base("R19 C"))
+    assert setting == "tracking -> rollout" and config.agent_start() == "rollout"
+    assert ac.variant("R19 B", "agent start", B) is None
     # the paper's schedule is a bundle; the baseline's dual test still holds after it
     setting, config, _ = ac.variant("doorway", "RAL20 paper schedule", door)
     assert setting == "ral20_paper_stop.toml" and config.solver["dual_tolerance"] == 1e-3

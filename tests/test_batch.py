@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+import types
 
 import jax
 import numpy as np
@@ -149,9 +150,11 @@ def test_package_face():
         "problem_configs",
         "resolve_devices",
         "chunk_shape",
+        "pick_scheduler",
     ):
         assert hasattr(batch, name), name
-    assert set(batch.SCHEDULERS) == set(BATCH_SCHEDULERS)
+    # "auto" names one of the four schedulers (`pick_scheduler`)
+    assert set(batch.SCHEDULERS) == set(BATCH_SCHEDULERS) - {"auto"}
     assert batch.BATCH_FILES == (io.BATCH_NPZ, io.BATCH_SUMMARY_JSON)
 
 
@@ -159,6 +162,21 @@ def test_loop_scheduler_runs_on_one_device():
     d = jax.devices()[0]
     with pytest.raises(ConfigError, match=r"batch\.scheduler: 'loop' runs on one device"):
         batch.solve_batch(config(), 2, devices=[d, d], scheduler="loop", progress=False)
+
+
+def test_the_automatic_scheduler_loops_on_one_cpu_and_vmaps_elsewhere():
+    d = jax.devices()[0]
+    assert d.platform == "cpu"
+    assert batch.pick_scheduler("auto", [d]) == "loop"
+    assert batch.pick_scheduler("auto", [d, d]) == "chunks"
+    gpu = types.SimpleNamespace(platform="gpu")
+    assert batch.pick_scheduler("auto", [gpu]) == "chunks"
+    for name in ("chunks", "refill", "resident", "loop"):
+        assert batch.pick_scheduler(name, [d]) == name
+    assert config().batch["scheduler"] == "auto"
+    # the default batch on this one CPU device runs the loop scheduler and says so
+    r = batch.solve_batch(config(), 2, seed=SEED, progress=False)
+    assert r.scheduler == "loop" and r.summary()["scheduler"] == "loop"
 
 
 # --- solves --------------------------------------------------------------------------------
@@ -172,7 +190,7 @@ def results():
     c = config()
     return {
         3: batch.solve_batch(c, NUM, seed=SEED, chunk_size=3, progress=False, scheduler="refill"),
-        4: batch.solve_batch(c, NUM, seed=SEED, chunk_size=4, progress=False),
+        4: batch.solve_batch(c, NUM, seed=SEED, chunk_size=4, progress=False, scheduler="chunks"),
         "chunks": batch.solve_batch(
             c, NUM, seed=SEED, chunk_size=3, progress=False, scheduler="chunks"
         ),
@@ -274,7 +292,7 @@ def test_quadrotor_batch_equals_single_solves():
         ],
         overlays=[report_overlay("r19_3quad"), TUNED, CAPS],
     )
-    r = batch.solve_batch(c, 3, seed=2, progress=False)
+    r = batch.solve_batch(c, 3, seed=2, progress=False, scheduler="chunks")
     assert r.num_converged == 3
     for got, cfg in zip(r.solutions, batch.problem_configs(r.config, r.samples)):
         one = jaxadmm.solve(cfg)

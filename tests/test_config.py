@@ -941,6 +941,7 @@ def _report_sets(*schedule):
         "solver.penalty_max=1e8",
         "solver.presolve=false",
         "solver.presolve_cost=load",
+        "solver.presolve_agents=rollout",
     ]
     return [*relaxed, *schedule, *undone]
 
@@ -992,6 +993,7 @@ SHIPPED_OVERLAYS = {
             "solver.inner_cost_tolerance=1e-5",
             "solver.presolve=true",
             "solver.presolve_cost=load",
+            "solver.presolve_agents=rollout",
         ],
     ),
     "batch_caps.toml": (

@@ -415,6 +415,7 @@ def test_summary_from_solution_fields(tmp_path):
         "coordination_fallback",
         "inner_caps",
         "first_knot_penalty_ratio",
+        "agent_start",
         "outer_iterations",
         "solve_time_s",
         "compile_time_s",
@@ -436,7 +437,9 @@ def test_summary_from_solution_fields(tmp_path):
     assert out["coordination"] == "none" and out["inner_caps"] == [5, 100]
     assert out["first_knot_penalty_ratio"] == 1.0  # the tension model: uniform penalties
     joint = io.summary(dataclasses.replace(sol, method="joint"))
+    assert out["agent_start"] == "rollout"  # the tension model's automatic start
     assert joint["inner_caps"] is None and joint["first_knot_penalty_ratio"] is None
+    assert joint["agent_start"] is None
     assert (out["model"]["num_agents"], out["model"]["N"]) == (b, N)
     assert len(out["obstacles"]) == len(config.obstacles["vertical"] or []) + len(
         config.obstacles["horizontal"] or []

@@ -311,7 +311,8 @@ def cmd_batch(args) -> int:
         f"jaxadmm batch: {config.name} ({config.problem['num_agents']} "
         f"{config.problem['agent']}s, N = {config.problem['knots']}), {args.num} problems, "
         f"method {method}, {batch.chunk_shape(args.num, chunk, len(devices))} lanes "
-        f"(scheduler {config.batch['scheduler']}) on {len(devices)} device(s)",
+        f"(scheduler {batch.pick_scheduler(config.batch['scheduler'], devices)}) on "
+        f"{len(devices)} device(s)",
         flush=True,
     )
     print(f"  compiling (persistent cache: {cache or 'off'}) and solving ...", flush=True)

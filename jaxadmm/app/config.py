@@ -30,6 +30,7 @@ from jaxadmm.models import CABLE_MODELS, Body, Quadrotor, double_integrator
 from jaxadmm.models import load as load_body
 from jaxadmm.models.body_problem import BodyProblem
 from jaxadmm.team.plant import PLANTS
+from jaxadmm.team.presolve import AGENT_STARTS
 
 AGENTS = ("quadrotor", "double_integrator")
 METHODS = ("admm", "admm-parallel", "joint", "rounds")
@@ -38,7 +39,7 @@ FORMATION_PRESETS = ("ral20",)
 PENALTY_SCHEDULES = ("geometric", "adaptive")
 COORDINATIONS = ("auto", "none", "sensitivity")
 PRESOLVE_COSTS = ("load", "team")
-BATCH_SCHEDULERS = ("chunks", "refill", "resident", "loop")
+BATCH_SCHEDULERS = ("auto", "chunks", "refill", "resident", "loop")
 MPC_HORIZONS = ("fixed", "shrinking")
 MPC_REPLANS = ("tolerance", "budget")
 DEFAULT_CONFIG = "r19_3quad"
@@ -318,6 +319,15 @@ SCHEMA: dict[str, dict[str, Field]] = {
             doc="ADMM starts from the load solved alone, the agents "
             "carried around it in formation (RAL20)",
         ),
+        "presolve_agents": F(
+            "str",
+            "auto",
+            choices=("auto", *AGENT_STARTS),
+            doc="the quadrotor agents' start after the presolve: 'rollout' (level thrust "
+            "carrying the load's weight: the agents stay where they start), 'tracking' "
+            "(controls that follow the carried formation, from an iLQR tracking solve) or "
+            "'auto' (tracking on the force model, rollout on the tension model)",
+        ),
         "presolve_cost": F(
             "str",
             "team",
@@ -439,9 +449,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
         "scheduler": F(
             "str",
-            "chunks",
+            "auto",
             choices=BATCH_SCHEDULERS,
-            doc="'chunks': each chunk of lanes runs until its slowest problem "
+            doc="'auto': 'loop' on one CPU device of one process, 'chunks' otherwise; "
+            "'chunks': each chunk of lanes runs until its slowest problem "
             "stops; 'refill': a lane whose problem stopped takes the next one; "
             "'resident': the same refill inside one compiled program (the host out of the "
             "loop); 'loop': single solves, `threads` at a time (one device)",
@@ -656,6 +667,15 @@ class Config:
         if ratio:
             return ratio
         return FIRST_KNOT_RATIO_FORCE if self.problem["cable_model"] == "force" else 1.0
+
+    def agent_start(self) -> str:
+        """The quadrotor agents' start after the presolve (`presolve.presolve_load`'s
+        agent_start): solver.presolve_agents, where "auto" is "tracking" on the force model and
+        "rollout" on the tension model."""
+        start = self.solver["presolve_agents"]
+        if start != "auto":
+            return start
+        return "tracking" if self.problem["cable_model"] == "force" else "rollout"
 
     def coordination(self, method: str) -> str:
         """The ADMM coordination `method` runs with: solver.coordination, where "auto" is

@@ -231,6 +231,9 @@ def summary(solution) -> dict:
         # None for the joint and rounds methods (settings of their own)
         "inner_caps": list(config.inner_caps(solution.method)) if admm_method else None,
         "first_knot_penalty_ratio": config.first_knot_ratio() if admm_method else None,
+        # the quadrotors' start after ADMM's presolve (point masses start carried either way);
+        # None without a presolve and for the joint and rounds methods
+        "agent_start": config.agent_start() if admm_method and config.solver["presolve"] else None,
         "outer_iterations": solution.outer_iterations,
         "solve_time_s": solution.solve_time_s,
         "compile_time_s": solution.compile_time_s,

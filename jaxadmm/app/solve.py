@@ -157,6 +157,7 @@ def admm_static(config: Config, method: str, progress: Callable | None = None) -
         store_iterates=s["store_iterates"],
         progress=progress,
         presolve=presolve_mode(config),
+        agent_start=config.agent_start(),
         coordination=coordination,
         anderson_memory=s["anderson_memory"] if coordination == "none" else 0,
     )

@@ -77,7 +77,7 @@ from jaxadmm.team.duals import (
     max_violation,
     update_multipliers,
 )
-from jaxadmm.team.presolve import PRESOLVES, presolve_load
+from jaxadmm.team.presolve import AGENT_STARTS, PRESOLVES, presolve_load
 from jaxadmm.team.subproblems import solve_agents, solve_load
 
 
@@ -296,6 +296,7 @@ def init(
     duals=None,
     coordination: str = "none",
     anderson_memory: int = 0,
+    agent_start: str = "rollout",
 ) -> State:
     """The state before the first outer iteration, from the initial controls UL0: (N-1, nuL),
     UA0: (b, N-1, nu).
@@ -305,7 +306,9 @@ def init(
     remain the subproblems' warm starts.
     presolve: "none" (or False), "load" (or True: start from `presolve_load`, the load solved
     alone, the agents in formation around it) or "team" (the same with the carried agents'
-    costs, `TeamCarried`). max_outer_iterations (static) sizes the histories.
+    costs, `TeamCarried`). agent_start (static): the agents' start after a presolve,
+    "rollout" or "tracking" (`presolve_load`'s). max_outer_iterations (static) sizes the
+    histories.
     duals: None (multipliers 0, the initial penalties of `settings`) or (lam, mu): `Duals` to
     start from (a warm start: `receding.shift_duals` of an earlier plan's).
     coordination (static): that of `step` ("sensitivity" carries its `Guard`).
@@ -320,9 +323,13 @@ def init(
     presolve = {False: "none", True: "load"}.get(presolve, presolve)
     if presolve not in PRESOLVES:
         raise ValueError(f"presolve: must be one of {PRESOLVES}; got {presolve!r}")
+    if agent_start not in AGENT_STARTS:
+        raise ValueError(f"agent_start: must be one of {AGENT_STARTS}; got {agent_start!r}")
     presolve_status = jnp.int32(Status.CONVERGED)  # no presolve: nothing failed
     if presolve != "none":
-        X0, UL0, UA0, presolve_status = presolve_load(team, data, UL0, UA0, cost=presolve)
+        X0, UL0, UA0, presolve_status = presolve_load(
+            team, data, UL0, UA0, cost=presolve, agent_start=agent_start
+        )
     XL0, XA0 = tm.simulate(team, data, UL0, UA0) if X0 is None else X0
     UL0, UA0 = extend_controls(team, UL0, UA0, XL0, XA0)
     c0 = constraint_values(team, data, XL0, UL0, XA0, UA0)
@@ -714,6 +721,7 @@ def finish(team: tm.Team, data: tm.TeamData, s: State) -> Solution:
         "agent_mesh",
         "coordination",
         "anderson_memory",
+        "agent_start",
     ),
 )
 def solve(
@@ -734,9 +742,11 @@ def solve(
     duals=None,
     coordination: str = "none",
     anderson_memory: int = 0,
+    agent_start: str = "rollout",
 ) -> Solution:
     """ADMM from the initial controls UL0: (N-1, nuL), UA0: (b, N-1, nu): `init`, then `step`
-    in one `lax.while_loop` while `running`, then `finish` (X0, presolve: see `init`).
+    in one `lax.while_loop` while `running`, then `finish` (X0, presolve, agent_start: see
+    `init`).
 
     progress (static; hashable, compared by identity for a function): None, or the host
     callback of `step`, compiled in only when given. agent_mesh, coordination (static): see
@@ -757,6 +767,7 @@ def solve(
         duals,
         coordination,
         anderson_memory,
+        agent_start,
     )
     body = functools.partial(
         step,

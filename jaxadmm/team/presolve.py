@@ -1,6 +1,7 @@
 """Presolves that give ADMM its first trajectories: the load solved alone with its agents
 carried rigidly in formation (`LoadAlone`), or the same under the whole team's cost
-(`TeamCarried`)."""
+(`TeamCarried`); quadrotor agents' controls optionally from tracking their carried
+trajectories (`tracking_start`)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxadmm.core import auglag, integrators
+from jaxadmm.core import auglag, costs, ilqr, integrators
 from jaxadmm.models import Quadrotor
 from jaxadmm.models.body_problem import BodyData
 from jaxadmm.team import environment as envm
@@ -134,17 +135,86 @@ class TeamCarried(LoadAlone):
 
 
 PRESOLVES = ("none", "load", "team")
+AGENT_STARTS = ("rollout", "tracking")
+
+# the tracking start's weights (`tracking_start`): position, velocity, the rest of the state
+# error (attitude, body rates); the rotors' thrusts and the cable inputs
+TRACKING_POSITION_WEIGHT = 100.0
+TRACKING_VELOCITY_WEIGHT = 100.0
+TRACKING_STATE_WEIGHT = 1.0
+TRACKING_ACTUATOR_WEIGHT = 1e-2
+TRACKING_CABLE_WEIGHT = 1e4
+TRACKING_ITERATIONS = 50
+
+
+def tracking_start(
+    team: tm.Team, agents: BodyData, XL, XA, UA, iterations: int = TRACKING_ITERATIONS
+):
+    """Dynamically consistent warm starts for quadrotor agents: each agent's controls from an
+    iLQR solve (`ilqr.solve`, at most `iterations`, from UA) of the tracking problem
+
+        min Σ_k dt·[½ e_kᵀ Q e_k + ½ (u_k − ū_k)ᵀ R (u_k − ū_k)] + ½ e_Nᵀ Q e_N,
+
+    e_k the agent's state error against the carried trajectory XA (positions and velocities of
+    the load plus the formation offsets, the initial attitude and rates), ū_k = UA's; Q
+    weighs position, velocity and the rest of the error by the TRACKING_*_WEIGHT constants, R
+    the rotors lightly and the cable inputs heavily (they stay the load's). The rollout of the
+    level thrust that `carried_agents` gives stays where the agents start while the load moves;
+    the tracking controls tilt the rotors and follow the load, so the agents' first
+    subproblems start near the formation instead of metres from their cables' ends.
+    The agents' exogenous inputs (the tension model's cable ends) are those of the load's
+    trajectory XL: (N, nxL). XA: (b, N, nx), UA: (b, N-1, nu) -> (XA, UA) rolled out from
+    XA[:, 0] (same shapes). Point masses: returned unchanged (their carried controls are
+    exact)."""
+    if not isinstance(team.agent, Quadrotor):
+        return XA, UA
+    problem = team.agent_problem
+    ne = costs.error_dim(team.agent.nx, problem.quaternion_start)
+    v = team.agent.velocity_start - (ne < team.agent.nx)  # velocity's place in the error
+    q = jnp.full((ne,), TRACKING_STATE_WEIGHT, XA.dtype)
+    q = q.at[: team.dim].set(TRACKING_POSITION_WEIGHT)
+    q = q.at[v : v + team.dim].set(TRACKING_VELOCITY_WEIGHT)
+    r = jnp.full((UA.shape[-1],), TRACKING_CABLE_WEIGHT, XA.dtype)
+    r = r.at[: team.agent.n_act].set(TRACKING_ACTUATOR_WEIGHT)
+
+    W = jax.vmap(lambda x: tm.agent_exogenous(team, x))(XL[:-1])  # (N-1, nw)
+
+    def one(body: BodyData, X, U):
+        c = body.cost._replace(
+            Q_sqrt=jnp.diag(jnp.sqrt(q)),
+            Qf_sqrt=jnp.diag(jnp.sqrt(q)),
+            R_sqrt=jnp.diag(jnp.sqrt(r)),
+            x_ref=X,
+            u_ref=U,
+            waypoint=None,
+            waypoint_sqrt_weight=None,
+        )
+        body = body._replace(cost=c, W=W)
+        sol = ilqr.solve(problem, body, X[0], U, ilqr.Settings(), iterations)
+        return sol.X, sol.U
+
+    return jax.vmap(one)(agents, XA, UA)
 
 
 def presolve_load(
-    team: tm.Team, data: tm.TeamData, UL0, UA0, max_outer_iterations: int = 10, cost: str = "load"
+    team: tm.Team,
+    data: tm.TeamData,
+    UL0,
+    UA0,
+    max_outer_iterations: int = 10,
+    cost: str = "load",
+    agent_start: str = "rollout",
 ):
     """Initial trajectories for ADMM: the load solved alone (`LoadAlone`, cost "load") or with
     the carried agents' costs (`TeamCarried`, cost "team"), the agents placed around it in the
     formation (positions and velocities of the load plus their offsets), their cable inputs set
     to the load's (and, for "team", their actuation to `carried_agents`' with level=True).
+    agent_start: "rollout" (those trajectories and controls as they are) or "tracking" (quadrotor
+    agents' controls and trajectories from `tracking_start` of them).
     -> (XL, XA), UL, UA, status (the presolve's AL-iLQR `Status`: a start, used whatever it
     is, but reported)."""
+    if agent_start not in AGENT_STARTS:
+        raise ValueError(f"agent_start: must be one of {AGENT_STARTS}; got {agent_start!r}")
     offsets = data.x0_agents[:, : team.dim] - data.x0_load[None, : team.dim]
     problem = TeamCarried(team) if cost == "team" else LoadAlone(team)
     agents = CarriedAgents(data.agents, data.x0_agents)
@@ -164,4 +234,6 @@ def presolve_load(
     UA = jnp.transpose(UA, (1, 0, 2))
     if cost != "team":  # the agents' own actuation guess is kept
         UA = UA.at[:, :, : team.agent.n_act].set(UA0[:, :, : team.agent.n_act])
+    if agent_start == "tracking":
+        XA, UA = tracking_start(team, data.agents, pre.X, XA, UA)
     return (pre.X, XA), pre.U, UA, pre.status

@@ -24,8 +24,9 @@ problem must have the same shapes (b agents, N knots, the same model and options
 Solving (`solve_batch`): C lanes (config `batch.chunk_size`, default 64; never more than the
 number of problems) run the ADMM solve vmapped over the problem axis of `TeamData` and the
 initial guesses, the ADMM settings shared; memory is bounded by the C lanes. The scheduler
-(`batch.scheduler`: "chunks", the default, "refill" or "loop") decides how the problems take
-the lanes (`schedulers`); `BatchResult.lane_utilisation` is the share of the computed lane
+(`batch.scheduler`: "chunks", "refill", "resident" or "loop"; the default "auto" picks "loop"
+on one CPU device of one process and "chunks" otherwise, `devices.pick_scheduler`) decides how
+the problems take the lanes (`schedulers`); `BatchResult.lane_utilisation` is the share of the computed lane
 iterations that the problems needed.
 
 With chunks or refill a problem's result equals a single solve of the same config up to
@@ -59,7 +60,7 @@ address:
 
 from __future__ import annotations
 
-from jaxadmm.app.batch.devices import MESH_AXIS, chunk_shape, resolve_devices
+from jaxadmm.app.batch.devices import MESH_AXIS, chunk_shape, pick_scheduler, resolve_devices
 from jaxadmm.app.batch.driver import solve_batch
 from jaxadmm.app.batch.processes import check_group, join, launch
 from jaxadmm.app.batch.results import (
@@ -87,6 +88,7 @@ __all__ = [
     "join",
     "lane_functions",
     "launch",
+    "pick_scheduler",
     "problem_configs",
     "resolve_devices",
     "sample_formations",

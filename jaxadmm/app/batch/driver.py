@@ -16,6 +16,7 @@ from jaxadmm.app.batch.devices import (
     chunk_shape,
     lane,
     lane_mesh,
+    pick_scheduler,
     placer,
     resolve_devices,
     stack,
@@ -42,7 +43,9 @@ def solve_batch(
 
     chunk_size None: config.batch["chunk_size"] (default 64). seed None: config.batch["seed"].
     method: "admm" or "admm-parallel" (default config.solver.method; the joint solver is not
-    batched). scheduler: "chunks", "refill" or "loop" (default config.batch["scheduler"]).
+    batched). scheduler: "auto", "chunks", "refill", "resident" or "loop" (default
+    config.batch["scheduler"]; "auto" is resolved by `devices.pick_scheduler`, and the result
+    records the scheduler that ran).
     progress: a tqdm bar over the problems (on stderr).
     Raises ConfigError (one line) for bad input before anything is compiled. Runs in the
     precision of problem.dtype (`build.precision`).
@@ -81,6 +84,7 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
             f"{config.source}: --chunk: must be a positive integer, got {chunk_size!r}"
         )
     devs = resolve_devices(devices)
+    scheduler = pick_scheduler(scheduler, devs)
     if scheduler == "loop" and (len(devs) > 1 or jax.process_count() > 1):
         raise ConfigError(
             f"{config.source}: batch.scheduler: 'loop' runs on one device of "

@@ -96,6 +96,7 @@ def _lane_pieces(team, static: tuple):
         presolve=st["presolve"],
         coordination=st["coordination"],
         anderson_memory=st.get("anderson_memory", 0),
+        agent_start=st.get("agent_start", "rollout"),
     )
     step_kw = dict(
         order=st["order"],
