@@ -42,9 +42,9 @@ def resolve_devices(devices=None) -> list:
 def pick_scheduler(scheduler: str, devices: list) -> str:
     """The scheduler that "auto" stands for on these devices: "loop" (single solves from
     host threads; no problem waits for another) on one CPU device of one process, where the
-    lanes of a vmapped solve share the same cores and wait for the slowest lane; "chunks" (one vmapped
-    program per chunk of lanes) on an accelerator or over several devices or processes.
-    Any other name is returned as it is."""
+    lanes of a vmapped solve share the same cores and wait for the slowest lane; "chunks"
+    (one vmapped program per chunk of lanes) on an accelerator or over several devices or
+    processes. Any other name is returned as it is."""
     if scheduler != "auto":
         return scheduler
     one_cpu = len(devices) == 1 and devices[0].platform == "cpu" and jax.process_count() == 1
