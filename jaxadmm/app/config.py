@@ -324,7 +324,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "auto",
             choices=("auto", *AGENT_STARTS),
             doc="the quadrotor agents' start after the presolve: 'rollout' (level thrust "
-            "carrying the load's weight: the agents stay where they start), 'tracking' "
+            "carrying the weights: the cables' pull drags the agents back while the load "
+            "moves on), 'tracking' "
             "(controls that follow the carried formation, from an iLQR tracking solve) or "
             "'auto' (tracking on the force model, rollout on the tension model)",
         ),

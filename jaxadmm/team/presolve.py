@@ -158,10 +158,11 @@ def tracking_start(
     e_k the agent's state error against the carried trajectory XA (positions and velocities of
     the load plus the formation offsets, the initial attitude and rates), ū_k = UA's; Q
     weighs position, velocity and the rest of the error by the TRACKING_*_WEIGHT constants, R
-    the rotors lightly and the cable inputs heavily (they stay the load's). The rollout of the
-    level thrust that `carried_agents` gives stays where the agents start while the load moves;
-    the tracking controls tilt the rotors and follow the load, so the agents' first
-    subproblems start near the formation instead of metres from their cables' ends.
+    the rotors lightly and the cable inputs heavily (they stay the load's). The level thrust
+    that `carried_agents` gives cannot make the horizontal force, so in its rollout the
+    cables' pull drags the agents back while the load moves on; the tracking controls tilt
+    the rotors and follow the load, so the agents' first subproblems start near the formation
+    instead of metres from their cables' ends.
     The agents' exogenous inputs (the tension model's cable ends) are those of the load's
     trajectory XL: (N, nxL). XA: (b, N, nx), UA: (b, N-1, nu) -> (XA, UA) rolled out from
     XA[:, 0] (same shapes). Point masses: returned unchanged (their carried controls are
