@@ -177,14 +177,14 @@ def tracking_start(
     q = q.at[v : v + team.dim].set(TRACKING_VELOCITY_WEIGHT)
     r = jnp.full((UA.shape[-1],), TRACKING_CABLE_WEIGHT, XA.dtype)
     r = r.at[: team.agent.n_act].set(TRACKING_ACTUATOR_WEIGHT)
-
+    Q_sqrt, R_sqrt = jnp.diag(jnp.sqrt(q)), jnp.diag(jnp.sqrt(r))  # shared by every agent
     W = jax.vmap(lambda x: tm.agent_exogenous(team, x))(XL[:-1])  # (N-1, nw)
 
     def one(body: BodyData, X, U):
         c = body.cost._replace(
-            Q_sqrt=jnp.diag(jnp.sqrt(q)),
-            Qf_sqrt=jnp.diag(jnp.sqrt(q)),
-            R_sqrt=jnp.diag(jnp.sqrt(r)),
+            Q_sqrt=Q_sqrt,
+            Qf_sqrt=Q_sqrt,
+            R_sqrt=R_sqrt,
             x_ref=X,
             u_ref=U,
             waypoint=None,
