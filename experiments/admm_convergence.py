@@ -11,7 +11,8 @@ other row changes ONE lever relative to it (turned off where the config has it o
 has it off; the setting column reads "config's -> row's"):
 
 1. penalty hold: solver.penalty_hold_iterations 50 <-> 0;
-2. Newton-row penalty: solver.newton_penalty_ratio 0.03 <-> 1;
+2. Newton-row penalty: the resolved solver.newton_penalty_ratio (automatic: 0.1 on the force
+   model, 0.03 on the tension model) -> 1 where it is below 1, else -> 0.03;
 3. presolve: solver.presolve on (load or team) -> off; off -> on with presolve_cost "team";
 4. penalty schedule: "geometric" <-> "adaptive" (residual balancing, admm.Settings' defaults);
 5. order: method "admm-parallel" (agents first) instead of "admm";
@@ -63,7 +64,7 @@ import numpy as np
 
 from jaxadmm.app import build
 from jaxadmm.app import solve as solver
-from jaxadmm.app.config import FIRST_KNOT_RATIO_FORCE
+from jaxadmm.app.config import FIRST_KNOT_RATIO_FORCE, NEWTON_RATIO_TENSION
 from jaxadmm.team import admm, optimality
 
 common.enable_x64()
@@ -118,19 +119,19 @@ def _presolve_label(s):
     return s["presolve_cost"] if s["presolve"] else "off"
 
 
-def lever(name, s, caps=(5, 100), ratio=1.0, start="rollout"):
+def lever(name, s, caps=(5, 100), ratio=1.0, start="rollout", newton=0.03):
     """One lever relative to the baseline solver section s -> (setting, overrides, overlays),
     or (setting, overrides, overlays, method) where it changes the method; caps: the
     baseline's inner caps (every outer iteration, the first; `Config.inner_caps`); ratio: its
     first-knot penalty ratio (`Config.first_knot_ratio`); start: its agent start
-    (`Config.agent_start`)."""
+    (`Config.agent_start`); newton: its Newton-row penalty ratio (`Config.newton_ratio`)."""
     S = "solver"
     if name == "penalty hold":
         new = 0 if s["penalty_hold_iterations"] > 0 else 50
         return f"{s['penalty_hold_iterations']} -> {new}", {(S, "penalty_hold_iterations"): new}, ()
     if name == "Newton-row penalty":
-        new = 1.0 if s["newton_penalty_ratio"] < 1.0 else 0.03
-        return f"{s['newton_penalty_ratio']:g} -> {new:g}", {(S, "newton_penalty_ratio"): new}, ()
+        new = 1.0 if newton < 1.0 else NEWTON_RATIO_TENSION
+        return f"{newton:g} -> {new:g}", {(S, "newton_penalty_ratio"): new}, ()
     if name == "presolve":
         if s["presolve"]:
             return f"{_presolve_label(s)} -> off", {(S, "presolve"): False}, ()
@@ -181,6 +182,7 @@ def variant(label, name, base):
             base.inner_caps("admm"),
             base.first_knot_ratio(),
             base.agent_start(),
+            base.newton_ratio(),
         ),
         "admm",
     )[:4]

@@ -91,6 +91,11 @@ def test_levers_turn_the_config_s_setting_the_other_way():
     assert setting == "10 -> 1" and config.first_knot_ratio() == 1.0
     setting, config, _ = ac.variant("doorway", "first-knot penalty", door)
     assert setting == "1 -> 10" and config.first_knot_ratio() == 10.0
+    # Newton-row penalty: the resolved ratio (0.1 force, 0.03 tension) <-> 1
+    setting, config, _ = ac.variant("doorway", "Newton-row penalty", door)
+    assert setting == "0.03 -> 1" and config.newton_ratio() == 1.0
+    setting, overrides, _ = ac.lever("Newton-row penalty", B.solver, newton=1.0)
+    assert setting == "1 -> 0.03" and overrides == {("solver", "newton_penalty_ratio"): 0.03}
     # agent start: the quadrotors' tracking start <-> their level rollout
     setting, config, _ = ac.variant("doorway", "agent start", door)  # the tension model
     assert setting == "rollout -> tracking" and config.agent_start() == "tracking"
@@ -110,7 +115,7 @@ def test_quick_rows(quick):
         ("R19 B", "penalty hold"),
         ("R19 B", "Newton-row penalty"),
     ]
-    assert [r["setting"] for r in rows] == ["as shipped", "50 -> 0", "0.03 -> 1"]
+    assert [r["setting"] for r in rows] == ["as shipped", "50 -> 0", "0.1 -> 1"]
     (joint,) = joints
     best = joint["best"]
     assert math.isfinite(best) and best > 0 and joint["converged"]

@@ -414,6 +414,7 @@ def test_summary_from_solution_fields(tmp_path):
         "coordination",
         "coordination_fallback",
         "inner_caps",
+        "newton_penalty_ratio",
         "first_knot_penalty_ratio",
         "agent_start",
         "outer_iterations",
@@ -436,9 +437,11 @@ def test_summary_from_solution_fields(tmp_path):
     # the doorway has position copies: plain ADMM, the automatic inexact inner solves
     assert out["coordination"] == "none" and out["inner_caps"] == [5, 100]
     assert out["first_knot_penalty_ratio"] == 1.0  # the tension model: uniform penalties
+    assert out["newton_penalty_ratio"] == 0.03  # the tension model's automatic Newton rows
     joint = io.summary(dataclasses.replace(sol, method="joint"))
     assert out["agent_start"] == "rollout"  # the tension model's automatic start
     assert joint["inner_caps"] is None and joint["first_knot_penalty_ratio"] is None
+    assert joint["newton_penalty_ratio"] is None
     assert joint["agent_start"] is None
     assert (out["model"]["num_agents"], out["model"]["N"]) == (b, N)
     assert len(out["obstacles"]) == len(config.obstacles["vertical"] or []) + len(

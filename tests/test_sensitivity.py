@@ -137,6 +137,26 @@ def test_the_automatic_first_knot_ratio_follows_the_cable_model():
         tension_team(["solver.first_knot_penalty_ratio=-1"])
 
 
+def test_the_automatic_newton_ratio_follows_the_cable_model():
+    tension, team, data, guess = tension_team()
+    force, *_ = tension_team(["problem.cable_model=force"])
+    # the force model's Newton rows start stiffer than the tension model's
+    assert tension.newton_ratio() == config_module.NEWTON_RATIO_TENSION
+    assert force.newton_ratio() == config_module.NEWTON_RATIO_FORCE > tension.newton_ratio()
+    for config in (tension, force):
+        assert solver.admm_settings(config).newton_penalty_ratio == config.newton_ratio()
+    # and ADMM's first penalties carry it: the Newton rows at ratio·μ₀, the distance at μ₀
+    settings = solver.admm_settings(tension)
+    mu = admm.init(team, data, guess.UL, guess.UA, settings).state.mu
+    mu0 = float(settings.penalty_initial)
+    np.testing.assert_allclose(mu.eq.stage[..., :-1], mu0 * tension.newton_ratio(), rtol=1e-15)
+    np.testing.assert_allclose(mu.eq.stage[..., -1], mu0, rtol=1e-15)
+    fixed, *_ = tension_team(["solver.newton_penalty_ratio=0.5"])  # an explicit value holds
+    assert fixed.newton_ratio() == 0.5
+    with pytest.raises(jaxadmm.ConfigError, match="solver.newton_penalty_ratio"):
+        tension_team(["solver.newton_penalty_ratio=-1"])
+
+
 @pytest.mark.parametrize(
     "overrides, match",
     [

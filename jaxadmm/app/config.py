@@ -56,6 +56,12 @@ INNER_CAP_FIRST = 100
 # solver.first_knot_penalty_ratio is 0 (automatic): stiffer on the force model, whose first
 # knot's Newton, alignment and pull rows carry ADMM's slowest mode; uniform on the tension model
 FIRST_KNOT_RATIO_FORCE = 10.0
+# the Newton rows' initial penalty relative to penalty_initial where
+# solver.newton_penalty_ratio is 0 (automatic): on the force model the cable forces of the two
+# blocks must meet closely enough during the hold for long manoeuvres; on the tension model
+# the softer ratio keeps the held iterations in the better basin
+NEWTON_RATIO_FORCE = 0.1
+NEWTON_RATIO_TENSION = 0.03
 
 
 class ConfigError(ValueError):
@@ -184,7 +190,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
         "penalty_initial": F("float", 1e-2, **POS),
         "penalty_scaling": F("float", 1.1, low=1.0),
-        "penalty_max": F("float", 100.0, **POS),
+        "penalty_max": F("float", 1000.0, **POS),
         "penalty_schedule": F("str", "geometric", choices=PENALTY_SCHEDULES),
         "penalty_hold_iterations": F(
             "int",
@@ -195,10 +201,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
         "newton_penalty_ratio": F(
             "float",
-            0.03,
-            **POS,
-            doc="ADMM: initial penalty of the force (or tension) "
-            "equality rows relative to penalty_initial",
+            0.0,
+            low=0.0,
+            doc="ADMM: initial penalty of the force (or tension) equality rows relative to "
+            f"penalty_initial (0: automatic, {NEWTON_RATIO_FORCE:g} on the force model, "
+            f"{NEWTON_RATIO_TENSION:g} on the tension model)",
         ),
         "first_knot_penalty_ratio": F(
             "float",
@@ -659,6 +666,17 @@ class Config:
             cap = INNER_CAP_SENSITIVITY if sensitivity else INNER_CAP_PLAIN
             return cap, first or max(cap, INNER_CAP_FIRST)
         return cap, first or cap
+
+    def newton_ratio(self) -> float:
+        """ADMM's initial penalty ratio of the Newton rows (`admm.initial_penalties`):
+        solver.newton_penalty_ratio, where 0 is NEWTON_RATIO_FORCE on the force model and
+        NEWTON_RATIO_TENSION on the tension model."""
+        ratio = self.solver["newton_penalty_ratio"]
+        if ratio:
+            return ratio
+        return (
+            NEWTON_RATIO_FORCE if self.problem["cable_model"] == "force" else NEWTON_RATIO_TENSION
+        )
 
     def first_knot_ratio(self) -> float:
         """ADMM's penalty ratio of the first knot's coupling rows (`admm.first_knot_profile`):

@@ -84,7 +84,8 @@ from jaxadmm.team.subproblems import solve_agents, solve_load
 class Settings(NamedTuple):
     """Numbers of the ADMM solve (arrays; changing them does not recompile). The defaults are
     the application's (`jaxadmm.app.config`'s solver section): small penalties held for 50
-    outer iterations, the Newton rows at 0.03 of the others, then ×1.1 per iteration to 100.
+    outer iterations, the Newton rows at 0.03 of the others (the application resolves this
+    ratio by cable model: `Config.newton_ratio`), then ×1.1 per iteration to 1000.
 
     dual_tolerance: stop needs dual ≤ dual_tolerance·max(1, max|λ|) (the coupling rows'
     multipliers, `duals.dual_scale`).
@@ -111,7 +112,7 @@ class Settings(NamedTuple):
     dual_tolerance: Any = 1e-3
     penalty_initial: Any = 1e-2
     penalty_scaling: Any = 1.1
-    penalty_max: Any = 100.0
+    penalty_max: Any = 1000.0
     newton_penalty_ratio: Any = 0.03
     first_knot_penalty_ratio: Any = 1.0
     penalty_hold: Any = 50
