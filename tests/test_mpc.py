@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from jaxadmm.app import build, cli, mpc, mpc_results
-from jaxadmm.app.config import load_config
+from jaxadmm.app.config import NEWTON_RATIO_FORCE, NEWTON_RATIO_TENSION, load_config
 from jaxadmm.core.status import Status
 from jaxadmm.team import plant as pl
 from jaxadmm.team import receding
@@ -296,8 +296,20 @@ def test_replans_solve_their_subproblems_where_the_caps_are_automatic():
     # warm replans start at the previous plan's penalties: inexact inner solves diverge there
     assert r.inner_caps("admm") == (100, 100)
     assert mpc.replan_static(r, True) == mpc.replan_static(c, True)  # one static loop bound
-    explicit = config("solver.inner_max_iterations=7")
+    explicit = config("solver.inner_max_iterations=7", "solver.newton_penalty_ratio=0.5")
     assert mpc.replan_config(explicit) is explicit
+
+
+def test_replans_keep_the_softer_newton_rows_where_the_ratio_is_automatic():
+    c = config()  # R19 B: the force model, whose cold starts take the stiffer Newton rows
+    assert c.newton_ratio() == NEWTON_RATIO_FORCE
+    r = mpc.replan_config(c)
+    # no hold in a warm replan: the Newton rows start at the tension model's softer ratio
+    assert r.newton_ratio() == NEWTON_RATIO_TENSION < NEWTON_RATIO_FORCE
+    assert float(mpc.admm_settings(r).newton_penalty_ratio) == NEWTON_RATIO_TENSION
+    assert mpc.replan_static(r, True) == mpc.replan_static(c, True)  # numbers, not statics
+    fixed = mpc.replan_config(config("solver.newton_penalty_ratio=0.2"))
+    assert fixed.newton_ratio() == 0.2  # an explicit value holds
 
 
 def test_plants_are_named_once():

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxadmm.app import build, cache
-from jaxadmm.app.config import INNER_CAP_SENSITIVITY, Config, ConfigError
+from jaxadmm.app.config import INNER_CAP_SENSITIVITY, NEWTON_RATIO_TENSION, Config, ConfigError
 from jaxadmm.app.solve import admm_settings, admm_static
 from jaxadmm.core.status import Status
 from jaxadmm.team import admm, receding
@@ -228,12 +228,19 @@ def _flyer(team: tm.Team, plant: str, integrator: str, substeps: int, batched: b
 def replan_config(config: Config) -> Config:
     """The config the closed loop replans with: `config`, where the inner caps are automatic
     (solver.inner_max_iterations 0) with the caps of solved subproblems
-    (INNER_CAP_SENSITIVITY in every outer iteration) under either coordination. A warm replan
-    starts at the previous plan's penalties with no hold, where plain ADMM's inexact inner
-    solves let the loop diverge."""
-    if config.solver["inner_max_iterations"] != 0:
-        return config
-    return config.replace(solver={"inner_max_iterations": INNER_CAP_SENSITIVITY})
+    (INNER_CAP_SENSITIVITY in every outer iteration) under either coordination, and where the
+    Newton rows' ratio is automatic (solver.newton_penalty_ratio 0) with NEWTON_RATIO_TENSION
+    on either cable model. A warm replan starts at the previous plan's penalties (floored at a
+    cold start's) with no hold: there plain ADMM's inexact inner solves let the loop diverge,
+    and the force model's stiffer Newton rows, chosen for a cold start's hold, pin the blocks
+    to the shifted plan and cost the closed loop its precision."""
+    s = config.solver
+    changes = {}
+    if s["inner_max_iterations"] == 0:
+        changes["inner_max_iterations"] = INNER_CAP_SENSITIVITY
+    if s["newton_penalty_ratio"] == 0:
+        changes["newton_penalty_ratio"] = NEWTON_RATIO_TENSION
+    return config.replace(solver=changes) if changes else config
 
 
 def replan_static(config: Config, warm: bool) -> tuple:
