@@ -667,34 +667,33 @@ class Config:
             return cap, first or max(cap, INNER_CAP_FIRST)
         return cap, first or cap
 
+    def _by_cable_model(self, key: str, automatic, force, tension):
+        """solver.<key>, where the value `automatic` stands for `force` on the force model and
+        `tension` on the tension model."""
+        value = self.solver[key]
+        if value != automatic:
+            return value
+        return force if self.problem["cable_model"] == "force" else tension
+
     def newton_ratio(self) -> float:
         """ADMM's initial penalty ratio of the Newton rows (`admm.initial_penalties`):
         solver.newton_penalty_ratio, where 0 is NEWTON_RATIO_FORCE on the force model and
         NEWTON_RATIO_TENSION on the tension model."""
-        ratio = self.solver["newton_penalty_ratio"]
-        if ratio:
-            return ratio
-        return (
-            NEWTON_RATIO_FORCE if self.problem["cable_model"] == "force" else NEWTON_RATIO_TENSION
+        return self._by_cable_model(
+            "newton_penalty_ratio", 0.0, NEWTON_RATIO_FORCE, NEWTON_RATIO_TENSION
         )
 
     def first_knot_ratio(self) -> float:
         """ADMM's penalty ratio of the first knot's coupling rows (`admm.first_knot_profile`):
         solver.first_knot_penalty_ratio, where 0 is FIRST_KNOT_RATIO_FORCE on the force model
         and 1 on the tension model."""
-        ratio = self.solver["first_knot_penalty_ratio"]
-        if ratio:
-            return ratio
-        return FIRST_KNOT_RATIO_FORCE if self.problem["cable_model"] == "force" else 1.0
+        return self._by_cable_model("first_knot_penalty_ratio", 0.0, FIRST_KNOT_RATIO_FORCE, 1.0)
 
     def agent_start(self) -> str:
         """The quadrotor agents' start after the presolve (`presolve.presolve_load`'s
         agent_start): solver.presolve_agents, where "auto" is "tracking" on the force model and
         "rollout" on the tension model."""
-        start = self.solver["presolve_agents"]
-        if start != "auto":
-            return start
-        return "tracking" if self.problem["cable_model"] == "force" else "rollout"
+        return self._by_cable_model("presolve_agents", "auto", "tracking", "rollout")
 
     def coordination(self, method: str) -> str:
         """The ADMM coordination `method` runs with: solver.coordination, where "auto" is
