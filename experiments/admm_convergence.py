@@ -26,13 +26,16 @@ has it off; the setting column reads "config's -> row's"):
    on the force model, "rollout" on the tension model) toggled between "tracking" and
    "rollout" (the agents' controls after the presolve: tracking the carried formation, or
    level thrust);
-10. the RAL20 paper's ADMM schedule (configs/overlays/ral20_paper_stop.toml, with the dual
+10. second solve (quadrotor teams): solver.retry_start "auto" (a solve that did not converge
+   is solved once more from the other quadrotor start) <-> "none";
+11. the RAL20 paper's ADMM schedule (configs/overlays/ral20_paper_stop.toml, with the dual
    test kept on) as a bundle against the default schedule, which every config runs.
 
 Joint optimum per problem: the lower cost of the converged ones among (a) the joint AL-iLQR
 (`jaxadmm.team.joint.solve`, the config's joint settings, 300 outer iterations) from the
 config's initial guess and (b) the same joint solve warm-started from the controls of the
-baseline ADMM result. Gap = (cost - best) / best. Stationarity: the plan's first-order
+baseline ADMM result (the plan it returns, after its second solve where there was one).
+Gap = (cost - best) / best. Stationarity: the plan's first-order
 certificate (`jaxadmm.team.optimality`: relative stationarity with least-squares multipliers)
 and whether it meets solver.optimality_tolerance, whatever the row's status.
 
@@ -98,6 +101,7 @@ LEVERS = (
     "inner caps",
     "first-knot penalty",
     "agent start",
+    "second solve",
     "RAL20 paper schedule",
 )
 SCRIPT = pathlib.Path(__file__).resolve()
@@ -164,6 +168,10 @@ def lever(name, s, caps=(5, 100), ratio=1.0, start="rollout", newton=0.03):
     if name == "agent start":
         new = "rollout" if start == "tracking" else "tracking"
         return f"{start} -> {new}", {(S, "presolve_agents"): new}, ()
+    if name == "second solve":  # ADMM's retry from the other quadrotor start, on or off
+        old = s["retry_start"]
+        new = "none" if old != "none" else "auto"
+        return f"{old} -> {new}", {(S, "retry_start"): new}, ()
     if name == "RAL20 paper schedule":  # its stop overlay's dual test is overridden back on
         return "ral20_paper_stop.toml", {}, (common.RAL20_PAPER_STOP,)
     raise ValueError(f"unknown lever {name!r}")
@@ -171,9 +179,9 @@ def lever(name, s, caps=(5, 100), ratio=1.0, start="rollout", newton=0.03):
 
 def variant(label, name, base):
     """The config and method of lever `name` on problem `label` -> (setting, config, method),
-    or None where the lever would not change the baseline config `base` (the agent start of a
-    team of point masses, whose carried start is exact)."""
-    if name == "agent start" and base.problem["agent"] != "quadrotor":
+    or None where the lever would not change the baseline config `base` (the agent start and
+    the second solve of a team of point masses, whose carried start is exact)."""
+    if name in ("agent start", "second solve") and base.problem["agent"] != "quadrotor":
         return None
     setting, overrides, overlays, method = (
         *lever(
@@ -216,7 +224,8 @@ class Compiler:
 
 
 def admm_solve(config, method, programs: Compiler):
-    """`jaxadmm.solve(config, method)` for an ADMM method, the executable from `programs`.
+    """`jaxadmm.solve(config, method)` for an ADMM method, the executable from `programs`,
+    with its second solve where the first did not converge (`solve.with_retry`).
     -> jaxadmm.app.solve.Solution."""
     with build.precision(config):
         team, data, guess = build.from_config(config)
@@ -237,7 +246,11 @@ def admm_solve(config, method, programs: Compiler):
             config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile
         )
         out.optimality = certificate(config, team, data, sol.UL, sol.UA, programs)
+    start = config.retry_start() if method in ("admm", "admm-parallel") else None
+    if out.converged or start is None:
         return out
+    # what `jaxadmm solve` does after a solve that did not converge (`solve.with_retry`)
+    return solver.with_retry(out, admm_solve(solver.retry_config(config), method, programs), start)
 
 
 def certificate(config, team, data, UL, UA, programs: Compiler) -> dict:

@@ -58,10 +58,11 @@ def test_every_lever_changes_one_thing_and_keeps_the_budget(label):
         else:
             assert method == "admm" and changed, (label, name)
             assert "->" in setting or setting.endswith(".toml")
-    # every lever applies (the agent start to quadrotor teams only): no config carries a
-    # schedule of its own
+    # every lever applies (the agent start and the second solve to quadrotor teams only): no
+    # config carries a schedule of its own
     quadrotors = base.problem["agent"] == "quadrotor"
-    assert names == [n for n in ac.LEVERS if quadrotors or n != "agent start"]
+    starts = ("agent start", "second solve")
+    assert names == [n for n in ac.LEVERS if quadrotors or n not in starts]
 
 
 def test_levers_turn_the_config_s_setting_the_other_way():
@@ -102,6 +103,10 @@ def test_levers_turn_the_config_s_setting_the_other_way():
     setting, config, _ = ac.variant("R19 C", "agent start", _base("R19 C"))
     assert setting == "tracking -> rollout" and config.agent_start() == "rollout"
     assert ac.variant("R19 B", "agent start", B) is None
+    # second solve: ADMM's retry from the other quadrotor start <-> none (point masses: none)
+    setting, config, _ = ac.variant("R19 C", "second solve", _base("R19 C"))
+    assert setting == "auto -> none" and config.retry_start() is None
+    assert ac.variant("R19 B", "second solve", B) is None
     # the paper's schedule is a bundle; the baseline's dual test still holds after it
     setting, config, _ = ac.variant("doorway", "RAL20 paper schedule", door)
     assert setting == "ral20_paper_stop.toml" and config.solver["dual_tolerance"] == 1e-3

@@ -417,6 +417,7 @@ def test_summary_from_solution_fields(tmp_path):
         "newton_penalty_ratio",
         "first_knot_penalty_ratio",
         "agent_start",
+        "retry",
         "outer_iterations",
         "solve_time_s",
         "compile_time_s",
@@ -443,6 +444,7 @@ def test_summary_from_solution_fields(tmp_path):
     assert joint["inner_caps"] is None and joint["first_knot_penalty_ratio"] is None
     assert joint["newton_penalty_ratio"] is None
     assert joint["agent_start"] is None
+    assert out["retry"] is None  # one solve
     assert (out["model"]["num_agents"], out["model"]["N"]) == (b, N)
     assert len(out["obstacles"]) == len(config.obstacles["vertical"] or []) + len(
         config.obstacles["horizontal"] or []

@@ -81,6 +81,7 @@ def test_the_builtin_default_solve_is_converged_and_flyable():
     assert not config.relaxed_cables and config.taut_cables
     sol = jaxadmm.solve(config)
     assert sol.method == "admm" and sol.converged, sol.status
+    assert sol.retry is None  # converged at the first solve: no second one
     assert set(sol.stop_tests) == {"primal", "dual"}
     assert all(t["passed"] for t in sol.stop_tests.values())
     assert sol.optimality["passed"], sol.optimality  # and the plan is stationary

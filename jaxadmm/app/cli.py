@@ -171,6 +171,17 @@ def inner_line(stops: dict, caps: list | None = None) -> str:
     return f"inner solves{capped}: {items}"
 
 
+def retry_line(retry: dict) -> str:
+    """One line with ADMM's second solve (summary.json's "retry", `solve.with_retry`)."""
+    a, b = retry["first"], retry["retry"]
+    return (
+        f"retry: the first solve ended {a['status']} after {a['outer_iterations']} outer "
+        f"iterations (max|c| {a['max_violation']:.2e}); from the {retry['agent_start']!r} "
+        f"start: {b['status']} after {b['outer_iterations']} (max|c| "
+        f"{b['max_violation']:.2e}); kept the {'second' if retry['kept'] == 'retry' else 'first'}"
+    )
+
+
 def optimality_line(test: dict | None) -> str:
     """One line with the plan's first-order certificate (summary.json's "optimality")."""
     if test is None:
@@ -248,7 +259,8 @@ def cmd_solve(args) -> int:
         f"\n  {stop_line(sol.stop_tests)}"
         f"\n  {inner_line(sol.inner_stops, summary['inner_caps'])}"
         f"\n  {optimality_line(sol.optimality)}"
-        f"\n  {cable_line(summary['cables'])}"
+        + (f"\n  {retry_line(sol.retry)}" if sol.retry else "")
+        + f"\n  {cable_line(summary['cables'])}"
         f"\n  wrote {out}/ (result.npz, summary.json, trajectories.png, violation.png)",
         flush=True,
     )
@@ -334,7 +346,8 @@ def cmd_batch(args) -> int:
         f"  converged {result.num_converged}/{result.num_problems} "
         f"({100 * result.success_rate:.1f} %); compile {result.compile_time_s:.2f} s, solve "
         f"{result.solve_time_s:.2f} s ({result.problems_per_second:.2f} problems/s, lanes "
-        f"busy {100 * result.lane_utilisation:.0f} %)"
+        f"busy {100 * result.lane_utilisation:.0f} %; solved again from the other start: "
+        f"{result.num_retried} problems)"
         f"\n  wrote {out}/ (batch.npz, batch_summary.json, batch_success.png, "
         "batch_distributions.png)",
         flush=True,

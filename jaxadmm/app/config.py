@@ -336,6 +336,18 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "(controls that follow the carried formation, from an iLQR tracking solve) or "
             "'auto' (tracking on the force model, rollout on the tension model)",
         ),
+        "retry_start": F(
+            "str",
+            "auto",
+            choices=("auto", "none", *AGENT_STARTS),
+            doc="ADMM (methods admm and admm-parallel, single solves and batches; not the "
+            "closed loop's replans): when a "
+            "solve ends without converging, solve the problem once more from this quadrotor "
+            "start (presolve_agents' values) and keep the better plan: a converged one, else "
+            "one that passes the primal test (the cheaper of two), else the lower max |c| "
+            "(summary.json: retry); 'none': no second solve; 'auto': "
+            "the start the first solve did not use (a quadrotor team with the presolve only)",
+        ),
         "presolve_cost": F(
             "str",
             "team",
@@ -695,6 +707,18 @@ class Config:
         "rollout" on the tension model."""
         return self._by_cable_model("presolve_agents", "auto", "tracking", "rollout")
 
+    def retry_start(self) -> str | None:
+        """The quadrotor start of ADMM's second solve after one that did not converge, or None
+        for no second solve: solver.retry_start, where "auto" is the start the first solve did
+        not use (`agent_start`); always None without the presolve or with point-mass agents
+        (both starts are the same)."""
+        if not self.solver["presolve"] or self.problem["agent"] != "quadrotor":
+            return None
+        value = self.solver["retry_start"]
+        if value == "auto":
+            return {"tracking": "rollout", "rollout": "tracking"}[self.agent_start()]
+        return None if value == "none" else value
+
     def coordination(self, method: str) -> str:
         """The ADMM coordination `method` runs with: solver.coordination, where "auto" is
         "sensitivity" for method "admm" on the tension model without position copies, else
@@ -964,6 +988,32 @@ def _sensitivity_applies(problem: dict, solver: dict) -> bool:
     return problem["cable_model"] == "tension" and not solver["position_copies"]
 
 
+def _check_retry(source, c):
+    """solver.retry_start: an explicit start needs the presolve, quadrotor agents and a start
+    other than the first solve's."""
+    p, s = c["problem"], c["solver"]
+    retry = s["retry_start"]
+    if retry in ("auto", "none"):
+        return
+    if not s["presolve"] or p["agent"] != "quadrotor":
+        _fail(
+            source,
+            "solver.retry_start",
+            f"a second start needs solver.presolve and quadrotor agents; set 'none' or "
+            f"'auto', got {retry!r}",
+        )
+    first = s["presolve_agents"]
+    if first == "auto":
+        first = "tracking" if p["cable_model"] == "force" else "rollout"
+    if retry == first:
+        _fail(
+            source,
+            "solver.retry_start",
+            f"would repeat the first solve's start (presolve_agents resolves to {first!r}); "
+            f"set the other start, 'none' or 'auto', got {retry!r}",
+        )
+
+
 def _check_consistency(source, c):
     p, fm, ag, lo = c["problem"], c["formation"], c["agent"], c["load"]
     d, b = p["dim"], p["num_agents"]
@@ -991,6 +1041,7 @@ def _check_consistency(source, c):
             "formation.cable_length",
             f"must be one number or {b} (num_agents), got {len(v)}",
         )
+    _check_retry(source, c)
     m, N = c["mpc"], c["problem"]["knots"]
     if m["min_horizon_knots"] > N:
         _fail(

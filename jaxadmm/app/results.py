@@ -234,7 +234,10 @@ def summary(solution) -> dict:
         "first_knot_penalty_ratio": config.first_knot_ratio() if admm_method else None,
         # the quadrotors' start after ADMM's presolve (point masses start carried either way);
         # None without a presolve and for the joint and rounds methods
-        "agent_start": config.agent_start() if admm_method and config.solver["presolve"] else None,
+        "agent_start": kept_start(solution) if admm_method and config.solver["presolve"] else None,
+        # ADMM's second solve from the other quadrotor start after a first that did not
+        # converge (`solve.with_retry`): None where there was none
+        "retry": getattr(solution, "retry", None),
         "outer_iterations": solution.outer_iterations,
         "solve_time_s": solution.solve_time_s,
         "compile_time_s": solution.compile_time_s,
@@ -250,6 +253,15 @@ def summary(solution) -> dict:
         "obstacles": obstacle_summary(config),
         "limits": {k: v for k, v in config.limits.items() if v is not None and v is not False},
     }
+
+
+def kept_start(solution) -> str:
+    """The quadrotor start of the plan returned: the retry's where ADMM kept its second solve
+    (`solve.with_retry`), else the config's (`Config.agent_start`)."""
+    retry = getattr(solution, "retry", None)
+    if retry and retry["kept"] == "retry":
+        return retry["agent_start"]
+    return solution.config.agent_start()
 
 
 def model_summary(config) -> dict:

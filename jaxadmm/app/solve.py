@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -44,7 +45,9 @@ class Solution:
     (ADMM's subproblem iLQR solves, the joint solve's iLQR solves, the rounds' AL-iLQR
     solves): "stalled" ones stopped because their cost stopped changing, not on a
     stationarity test; coordination_fallback: the outer iteration at which ADMM's sensitivity
-    coordination fell back to plain ADMM (`admm.Guard`), None if it did not or had none.
+    coordination fell back to plain ADMM (`admm.Guard`), None if it did not or had none;
+    retry: ADMM's second solve from the other quadrotor start after one that did not
+    converge (`with_retry`), None where there was none.
     """
 
     method: str
@@ -70,6 +73,7 @@ class Solution:
     optimality: dict | None = None
     inner_stops: dict = dataclasses.field(default_factory=dict)
     coordination_fallback: int | None = None
+    retry: dict | None = None
 
     def summary(self) -> dict:
         """The summary.json fields (`results.summary`)."""
@@ -274,19 +278,12 @@ def _solve(
         sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings, tol)
         return rounds_solution(config, jax.tree.map(np.asarray, sol), t_solve, t_compile)
     if method != "joint":
-        settings = admm_settings(config, method)
-        static = dict(admm_static(config, method, progress), agent_mesh=mesh)
-        compiled, t_compile = _timed_compile(
-            "admm.solve",
-            admm.solve,
-            (team,),
-            (data, guess.UL, guess.UA, settings),
-            static,
-            # programs over a device mesh are compiled for those devices: not exported
-            serializable=progress is None and mesh is None,
-        )
-        sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
-        return admm_solution(config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile)
+        first = _admm(config, method, progress, team, data, guess, mesh)
+        start = config.retry_start()
+        if first.converged or start is None:
+            return first
+        again = _admm(retry_config(config), method, progress, team, data, guess, mesh)
+        return with_retry(first, again, start)
     s = config.solver
     static = dict(
         max_outer_iterations=s["max_outer_iterations"],
@@ -317,6 +314,74 @@ def _solve(
     out.stop_tests = stop_tests(config, method, sol)
     out.inner_stops = tally(sol.inner_statuses)
     return out
+
+
+def _admm(config, method, progress, team, data, guess, mesh) -> Solution:
+    """One ADMM solve (methods admm and admm-parallel) -> `Solution`."""
+    settings = admm_settings(config, method)
+    static = dict(admm_static(config, method, progress), agent_mesh=mesh)
+    compiled, t_compile = _timed_compile(
+        "admm.solve",
+        admm.solve,
+        (team,),
+        (data, guess.UL, guess.UA, settings),
+        static,
+        # programs over a device mesh are compiled for those devices: not exported
+        serializable=progress is None and mesh is None,
+    )
+    sol, t_solve = _timed_run(compiled, data, guess.UL, guess.UA, settings)
+    return admm_solution(config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile)
+
+
+def retry_config(config: Config) -> Config:
+    """The config of ADMM's second solve (`Config.retry_start`): the quadrotors start from
+    the retry start, and no third solve."""
+    start = config.retry_start()
+    return config.replace(solver={"presolve_agents": start, "retry_start": "none"})
+
+
+def with_retry(first: Solution, again: Solution, start: str) -> Solution:
+    """The plan kept after a second solve from the quadrotor start `start` (the first did not
+    converge), by `_rank`: a converged plan first, then one that passes the primal test (the
+    lower cost of two such), then the lower max |c| (NaN counts as worse); a tie keeps the
+    first. The kept plan with the first's config (its summary reads as the solve the user
+    asked for), times summed over both solves, and `retry`: {"agent_start", "kept" ("first"
+    or "retry"), "first" and "retry": each one's status, converged, outer_iterations, cost,
+    max_violation}."""
+
+    def brief(x: Solution) -> dict:
+        return {
+            "status": x.status,
+            "converged": x.converged,
+            "outer_iterations": x.outer_iterations,
+            "cost": x.cost,
+            "max_violation": x.max_violation,
+        }
+
+    better = _rank(again) < _rank(first)
+    kept = again if better else first
+    out = dataclasses.replace(
+        kept,
+        config=first.config,
+        solve_time_s=first.solve_time_s + again.solve_time_s,
+        compile_time_s=first.compile_time_s + again.compile_time_s,
+    )
+    out.retry = {
+        "agent_start": start,
+        "kept": "retry" if better else "first",
+        "first": brief(first),
+        "retry": brief(again),
+    }
+    return out
+
+
+def _rank(x: Solution) -> tuple:
+    """The order of `with_retry`'s plans (lower is better): (not converged, not feasible by
+    the primal test, cost where feasible else max |c|), NaN as +inf."""
+    feasible = bool(x.stop_tests.get("primal", {}).get("passed", False))
+    value = x.cost if feasible else x.max_violation
+    value = float(value) if np.isfinite(value) else math.inf
+    return (not x.converged, not feasible, value)
 
 
 def _test(value, tolerance) -> dict:

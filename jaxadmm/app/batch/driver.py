@@ -108,14 +108,17 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
             raise ConfigError(f"{config.source}: sampled problems differ in structure")
         return data, np.asarray(guess.UL), np.asarray(guess.UA)
 
-    def group(idx):
-        """Device inputs of the problems idx, stacked and padded to C lanes by repeating the
-        last one."""
-        t0 = time.perf_counter()
-        idx = list(idx) + [idx[-1]] * (C - len(idx))
-        out = put(stack([problem(i) for i in idx]))
-        clock["build"] += time.perf_counter() - t0
-        return out
+    def group_of(problem):
+        def group(idx):
+            """Device inputs of the problems idx, stacked and padded to C lanes by repeating
+            the last one."""
+            t0 = time.perf_counter()
+            idx = list(idx) + [idx[-1]] * (C - len(idx))
+            out = put(stack([problem(i) for i in idx]))
+            clock["build"] += time.perf_counter() - t0
+            return out
+
+        return group
 
     def call(fn, *args):
         """Compile fn for args on its first use (timed apart), then run it (timed)."""
@@ -159,7 +162,7 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
         refill_every=config.batch["refill_every"],
         threads=config.batch["threads"] or os.cpu_count() or 1,
         problem=problem,
-        group=group,
+        group=group_of(problem),
         put=put,
         call=call,
         clock=clock,
@@ -177,6 +180,28 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
         solver.admm_solution(configs[i], method, lanes.out[i], lanes.times[i], clock["compile"])
         for i in range(num)
     ]
+    # ADMM's second solve (`Config.retry_start`) of the problems that did not converge: one
+    # more pass of the same scheduler over them, from the other quadrotor start
+    start = config.retry_start()
+    failed = [i for i in range(num) if not results[i].converged] if start else []
+    if failed:
+        again = lanes._replace(
+            static=solver.admm_static(solver.retry_config(config), method, progress=False),
+            num=len(failed),
+            problem=(lambda j: problem(failed[j])),
+            group=group_of(lambda j: problem(failed[j])),
+            out=[None] * len(failed),
+            times=[None] * len(failed),
+            bar=None,
+        )
+        lane_iterations += SCHEDULERS[scheduler](again)
+        for j, i in enumerate(failed):
+            second = solver.admm_solution(
+                solver.retry_config(configs[i]), method, again.out[j], again.times[j], 0.0
+            )
+            results[i] = solver.with_retry(results[i], second, start)
+    for r in results:
+        r.compile_time_s = clock["compile"]
     t0 = time.perf_counter()
     with lanes.precision():
         certify_all(configs, team, results, problem, C)

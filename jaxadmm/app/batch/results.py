@@ -48,8 +48,13 @@ class BatchResult:
     def lane_utilisation(self) -> float:
         """Outer iterations the problems needed / lane iterations computed (1: no lane ever
         waited; the chunks scheduler makes lanes wait for the slowest of their chunk)."""
-        used = sum(s.outer_iterations for s in self.solutions)
+        used = sum(solve_iterations(s) for s in self.solutions)
         return used / self.lane_iterations if self.lane_iterations else math.nan
+
+    @property
+    def num_retried(self) -> int:
+        """Problems that ADMM solved a second time (`solve.with_retry`)."""
+        return sum(getattr(s, "retry", None) is not None for s in self.solutions)
 
     @property
     def num_problems(self) -> int:
@@ -90,6 +95,7 @@ class BatchResult:
             "chunk_size": self.chunk_size,
             "scheduler": self.scheduler,
             "lane_iterations": self.lane_iterations,
+            "num_retried": self.num_retried,
             "lane_utilisation": self.lane_utilisation,
             "devices": self.devices,
             "method": self.method,
@@ -121,6 +127,15 @@ class BatchResult:
         for k, v in self.samples.items():
             out[k] = np.asarray(v)
         return out
+
+
+def solve_iterations(s) -> int:
+    """The outer iterations a problem's solves took: with ADMM's second solve
+    (`solve.with_retry`) both solves'."""
+    retry = getattr(s, "retry", None)
+    if retry is None:
+        return s.outer_iterations
+    return retry["first"]["outer_iterations"] + retry["retry"]["outer_iterations"]
 
 
 def check_writable(directory, force: bool = False) -> pathlib.Path:
