@@ -246,7 +246,7 @@ def admm_solve(config, method, programs: Compiler):
             config, method, jax.tree.map(np.asarray, sol), t_solve, t_compile
         )
         out.optimality = certificate(config, team, data, sol.UL, sol.UA, programs)
-    start = config.retry_start() if method in ("admm", "admm-parallel") else None
+    start = config.retry_start()
     if out.converged or start is None:
         return out
     # what `jaxadmm solve` does after a solve that did not converge (`solve.with_retry`)

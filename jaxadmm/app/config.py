@@ -705,7 +705,8 @@ class Config:
         """The quadrotor agents' start after the presolve (`presolve.presolve_load`'s
         agent_start): solver.presolve_agents, where "auto" is "tracking" on the force model and
         "rollout" on the tension model."""
-        return self._by_cable_model("presolve_agents", "auto", "tracking", "rollout")
+        auto = AUTO_AGENT_START
+        return self._by_cable_model("presolve_agents", "auto", auto["force"], auto["tension"])
 
     def retry_start(self) -> str | None:
         """The quadrotor start of ADMM's second solve after one that did not converge, or None
@@ -988,6 +989,10 @@ def _sensitivity_applies(problem: dict, solver: dict) -> bool:
     return problem["cable_model"] == "tension" and not solver["position_copies"]
 
 
+# the start that solver.presolve_agents "auto" resolves to, by cable model
+AUTO_AGENT_START = {"force": "tracking", "tension": "rollout"}
+
+
 def _check_retry(source, c):
     """solver.retry_start: an explicit start needs the presolve, quadrotor agents and a start
     other than the first solve's."""
@@ -1004,7 +1009,7 @@ def _check_retry(source, c):
         )
     first = s["presolve_agents"]
     if first == "auto":
-        first = "tracking" if p["cable_model"] == "force" else "rollout"
+        first = AUTO_AGENT_START[p["cable_model"]]
     if retry == first:
         _fail(
             source,

@@ -185,20 +185,22 @@ def _solve_batch(config, num, seed, chunk_size, devices, progress, method, sched
     start = config.retry_start()
     failed = [i for i in range(num) if not results[i].converged] if start else []
     if failed:
+
+        def retried(j):
+            return problem(failed[j])
+
         again = lanes._replace(
             static=solver.admm_static(solver.retry_config(config), method, progress=False),
             num=len(failed),
-            problem=(lambda j: problem(failed[j])),
-            group=group_of(lambda j: problem(failed[j])),
+            problem=retried,
+            group=group_of(retried),
             out=[None] * len(failed),
             times=[None] * len(failed),
             bar=None,
         )
         lane_iterations += SCHEDULERS[scheduler](again)
-        for j, i in enumerate(failed):
-            second = solver.admm_solution(
-                solver.retry_config(configs[i]), method, again.out[j], again.times[j], 0.0
-            )
+        for j, i in enumerate(failed):  # the stop tests' tolerances are the first's
+            second = solver.admm_solution(configs[i], method, again.out[j], again.times[j], 0.0)
             results[i] = solver.with_retry(results[i], second, start)
     for r in results:
         r.compile_time_s = clock["compile"]
