@@ -14,7 +14,8 @@ baseline on K cores; `--processes`, default 2). The ADMM settings are the defaul
                                                 # chunks in 2 processes, `--processes 2`)
     python experiments/bench.py --loop 64 --sizes 1 16 256
     python experiments/bench.py --quick                 # 2 problems, batch of 2, 20 ADMM
-                                                        # outer iterations, a short L-BFGS,
+                                                        # outer iterations (no second
+                                                        # solves), a short L-BFGS,
                                                         # Ipopt in 2 processes
                                                         # (tests: the mechanics of every row;
                                                         # no jaxadmm process rows:
@@ -174,7 +175,9 @@ def processes_batch(m, seed, processes):
 LBFGS = dict(outer=10, inner=200, penalty_initial=1.0, penalty_scaling=3.0, penalty_max=1e4)
 # --quick checks the mechanics of every row, not their results: fewer iterations
 QUICK_LBFGS = dict(LBFGS, outer=2, inner=20)
-QUICK_OVERRIDES = {("solver", "max_outer_iterations"): 20}
+# (nothing converges in 20 outer iterations: no second solves, which would compile every
+# scheduler's programs twice in the one test process)
+QUICK_OVERRIDES = {("solver", "max_outer_iterations"): 20, ("solver", "retry_start"): "none"}
 
 
 def lbfgs_batch(configs, width=64, settings=LBFGS):
