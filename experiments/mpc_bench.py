@@ -1,8 +1,10 @@
 """Receding-horizon replanning in closed loop (`jaxadmm.mpc`): replan rate and quality.
 
 For R19 C (the built-in default, 3 quadrotors) and the RAL20 doorway, each flown on the rigid
-plant without disturbance, with the mpc defaults and with variants: a fixed budget of outer
-iterations per replan, and cold replans (no warm start). Per row: replans, converged replans,
+plant without disturbance, with the mpc defaults and with variants: the warm replans'
+penalties grown by ×1.1 per outer iteration (the cold start's growth; the default is
+`mpc.warm_penalty_scaling`), a fixed budget of outer iterations per replan, and cold replans
+(no warm start). Per row: replans, converged replans,
 the median warm replan's solve time after compilation and its rate, median outer iterations of
 the warm replans and of the same problems solved cold (the cold reference, from the same
 measured states), the largest cost gap of a converged warm replan over its cold solve, the
@@ -37,6 +39,7 @@ CASES = {
 }
 VARIANTS = {
     "defaults": {},
+    "warm growth 1.1": {("mpc", "warm_penalty_scaling"): 1.1},
     "budget 15": {("mpc", "replan"): "budget", ("mpc", "outer_iterations"): 15},
     "cold replans": {("mpc", "warm_start"): False},
 }

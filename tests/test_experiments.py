@@ -185,7 +185,7 @@ def test_mpc_bench_quick():
 
     rows = mpc_bench.main(["--quick"])
     assert [r["variant"] for r in rows] == list(mpc_bench.VARIANTS)
-    defaults, budget, cold = rows
+    defaults, slow_growth, budget, cold = rows
     assert budget["warm_outer"] == 15
     # the cold reference solves the warm replans' problems from the same states: every warm
     # replan converges, within 1 % of its cost (warm starts take more outer iterations than
@@ -193,6 +193,9 @@ def test_mpc_bench_quick():
     assert defaults["converged"] == 3 and defaults["cold_outer"] > 0
     assert defaults["max_gap_pct"] <= 1.0
     assert cold["converged"] == 3 and cold["warm_outer"] > 0
+    # the warm replans' faster penalty growth (the default) takes fewer outer iterations
+    assert slow_growth["converged"] == 3
+    assert defaults["warm_outer"] < slow_growth["warm_outer"]
     assert all(r["replans"] == 3 and r["warm_ms"] > 0 for r in rows)
 
 

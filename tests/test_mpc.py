@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxadmm.app import build, cli, mpc, mpc_results
+from jaxadmm.app import build, cli, mpc, mpc_results, solve
 from jaxadmm.app.config import NEWTON_RATIO_FORCE, NEWTON_RATIO_TENSION, load_config
 from jaxadmm.core.status import Status
 from jaxadmm.team import plant as pl
@@ -200,6 +200,42 @@ def test_budget_replans_report_their_stop_tests_honestly():
     expected = np.where(passed, Status.CONVERGED, Status.MAX_ITERATIONS)
     np.testing.assert_array_equal(cl.status[warm], expected[warm])
     assert np.any(cl.status[warm] == Status.MAX_ITERATIONS)
+
+
+def test_the_first_plan_is_the_single_solve_of_the_cold_config():
+    """The first (cold) replan runs with the config's own inner caps and the warm replans'
+    Newton ratio (`cold_config`; `replan_config` is for the warm replans): its plan is the
+    single solve of that config."""
+    c = config("mpc.steps=1")
+    cold = mpc.cold_config(c)
+    assert (
+        cold.inner_caps("admm") == c.inner_caps("admm") != mpc.replan_config(c).inner_caps("admm")
+    )
+    assert cold.newton_ratio() == NEWTON_RATIO_TENSION != c.newton_ratio()
+    cl = mpc.run(c)
+    single = solve.solve(cold)
+    assert single.converged and cl.outer_iterations[0] == single.outer_iterations
+    np.testing.assert_array_equal(cl.plans_load[0], single.load_states)
+    np.testing.assert_array_equal(cl.plans_agents[0], single.agent_states)
+
+
+def test_warm_replans_grow_their_penalties_by_their_own_factor():
+    """Budget replans of 2 outer iterations, each from its predecessor's penalties
+    (warm_penalty_scale 1): a warm replan ends at its predecessor's largest penalty times
+    warm_penalty_scaling² (no hold), under solver.penalty_max."""
+    growth = 1.5
+    c = config(
+        "mpc.replan=budget",
+        "mpc.outer_iterations=2",
+        "mpc.warm_penalty_scale=1.0",
+        f"mpc.warm_penalty_scaling={growth}",
+        *MODEL_PLANT,
+    )
+    assert growth != c.solver["penalty_scaling"]
+    cl = mpc.run(c)
+    assert len(cl.max_penalty) >= 3
+    expected = np.minimum(cl.max_penalty[:-1] * growth**2, c.solver["penalty_max"])
+    np.testing.assert_allclose(cl.max_penalty[1:], expected, rtol=1e-12)
 
 
 def test_a_non_finite_replan_is_not_flown(monkeypatch):

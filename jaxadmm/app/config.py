@@ -558,8 +558,16 @@ SCHEMA["mpc"] = {  # `jaxadmm mpc`: receding-horizon replanning in closed loop (
         **POS,
         high=1.0,
         doc="a warm replan starts from the previous plan's penalties times this (at least "
-        "a cold start's initial penalties) and grows them by solver.penalty_scaling per outer "
+        "a cold start's initial penalties) and grows them by warm_penalty_scaling per outer "
         "iteration",
+    ),
+    "warm_penalty_scaling": F(
+        "float",
+        1.2,
+        low=1.0,
+        high=10.0,
+        doc="a warm replan's penalty growth per outer iteration (no hold; a cold start grows "
+        "by solver.penalty_scaling after its hold)",
     ),
     "goal_tolerance": F(
         "float", 0.05, **POS, doc="m: the loop stops when the flown load is this close to its goal"

@@ -9,11 +9,12 @@ One step j, at knot t_j = j·s of the problem (s = mpc.period/dt knots per perio
    warm-started from the previous plan shifted by s knots: its controls, its trajectories (the
    first subproblems see them, the measured state at knot 0), its multipliers, and its
    penalties times mpc.warm_penalty_scale (at least a cold start's initial penalties, row by
-   row), growing from the first outer iteration (no hold).
+   row), growing by mpc.warm_penalty_scaling from the first outer iteration (no hold).
    The first step, and every step without warm starts, starts from the config's initial
-   guess and presolve. 'tolerance': to the stop tests under mpc.outer_iterations; 'budget':
-   exactly mpc.outer_iterations (the status from the last iteration's tests). A replan that
-   is not finite is not flown: the previous plan, shifted, is (status NONFINITE);
+   guess and presolve, with the config's own inner caps (`cold_config`). 'tolerance': to
+   the stop tests under mpc.outer_iterations; 'budget': exactly mpc.outer_iterations (the
+   status from the last iteration's tests). A replan that is not finite is not flown: the
+   previous plan, shifted, is (status NONFINITE);
 3. fly: the plan's first s controls on the plant, with the wind held over each knot interval
    (mean mpc.wind plus Ornstein-Uhlenbeck gusts per body and axis, seeded), a load of mass
    (1 + load_mass_error)·m_L and cables cable_length_error longer.
@@ -57,7 +58,8 @@ class ClosedLoop:
     Per replan: step_knot (S,) t_j; solve_time, compile_time (S,) s; outer_iterations (S,);
     status (S,) `Status` codes; fallback (S,) bool: the replan was not finite and the previous
     plan, shifted, was flown instead (its status NONFINITE); max_violation, dual_residual,
-    dual_scale (the dual test's scale), cost (S,); prediction_error (S,) m, the flown load's
+    dual_scale (the dual test's scale), max_penalty (the plan's largest penalty at its end),
+    cost (S,); prediction_error (S,) m, the flown load's
     distance after the period from where that plan put it; tracking_error (S,) m, the
     flown load's distance at t_j from the first plan's load; cold_cost, cold_outer_iterations,
     cold_status (S,): the same problem solved cold (`run(..., cold_reference=True)`; NaN and
@@ -83,6 +85,7 @@ class ClosedLoop:
     max_violation: np.ndarray
     dual_residual: np.ndarray
     dual_scale: np.ndarray
+    max_penalty: np.ndarray
     cost: np.ndarray
     prediction_error: np.ndarray
     tracking_error: np.ndarray
@@ -225,8 +228,20 @@ def _flyer(team: tm.Team, plant: str, integrator: str, substeps: int, batched: b
     return jax.jit(jax.vmap(run, in_axes=(None, 0, 0, 0, 0, 0)) if batched else run)
 
 
+def cold_config(config: Config) -> Config:
+    """The config the closed loop's cold solves run with (the first plan, cold replans, the
+    cold references): `config` with `replan_config`'s Newton ratio and the config's own inner
+    caps. A cold start holds its penalties, where plain ADMM's inexact inner solves converge
+    as in `jaxadmm solve`; the first plan's penalties and multipliers start the first warm
+    replan, and with the force model's stiffer Newton rows they slow the warm replans."""
+    if config.solver["newton_penalty_ratio"] == 0:
+        return config.replace(solver={"newton_penalty_ratio": NEWTON_RATIO_TENSION})
+    return config
+
+
 def replan_config(config: Config) -> Config:
-    """The config the closed loop replans with: `config`, where the inner caps are automatic
+    """The config the closed loop's warm replans run with (`cold_config` for its cold
+    solves): `config`, where the inner caps are automatic
     (solver.inner_max_iterations 0) with the caps of solved subproblems
     (INNER_CAP_SENSITIVITY in every outer iteration) under either coordination, and where the
     Newton rows' ratio is automatic (solver.newton_penalty_ratio 0) with NEWTON_RATIO_TENSION
@@ -346,6 +361,9 @@ def _split(S: int, tree) -> list:
 
 def _run(config: Config, steps: int, progress, cold_reference: bool, S: int) -> list:
     """The closed loops of S scenarios in lock step (S = 1: unbatched programs). -> list."""
+    # cold solves (the first plan, cold replans, the cold references) with cold_config's
+    # settings, warm replans with replan_config's
+    settings = admm_settings(cold_config(config))
     config = replan_config(config)
     m, p = config.mpc, config.problem
     team, data, guess = build.from_config(config)
@@ -353,11 +371,13 @@ def _run(config: Config, steps: int, progress, cold_reference: bool, S: int) -> 
     shrinking = m["horizon"] == "shrinking"
     K_fixed = m["horizon_knots"] or N
     K_min = m["min_horizon_knots"]
-    settings = admm_settings(config)
     statics = {w: replan_static(config, w) for w in (False, True)}
-    # warm replans: the penalties of the previous plan times warm_penalty_scale, growing at
-    # once (no hold); 'budget': no early stop (the status from the last iteration's tests)
-    settings_warm = settings._replace(penalty_hold=0)
+    # warm replans: the penalties of the previous plan times warm_penalty_scale, growing by
+    # warm_penalty_scaling at once (no hold); 'budget': no early stop (the status from the
+    # last iteration's tests)
+    settings_warm = admm_settings(config)._replace(
+        penalty_hold=0, penalty_scaling=m["warm_penalty_scaling"]
+    )
     if m["replan"] == "budget":
         settings_warm = settings_warm._replace(constraint_tolerance=-1.0)
     scale = jnp.asarray(m["warm_penalty_scale"], data.x0_load.dtype)
@@ -432,6 +452,7 @@ def _run(config: Config, steps: int, progress, cold_reference: bool, S: int) -> 
                 ("viol", float(sol.max_violation)),
                 ("dual", float(sol.dual_residual)),
                 ("scale", float(sol.dual_scale)),
+                ("penalty", max(float(np.max(m, initial=0.0)) for m in jax.tree.leaves(sol.mu))),
                 ("cost", float(sol.cost)),
                 ("pred", float(np.linalg.norm(XLf[i][-1, :d] - sol.XL[n, :d]))),
                 ("track", float(np.linalg.norm(xl[i][:d] - ref))),
@@ -495,6 +516,7 @@ def _closed_loop(config, r, W, T, OL_l, OL_a, stop) -> ClosedLoop:
         max_violation=rec["viol"],
         dual_residual=rec["dual"],
         dual_scale=rec["scale"],
+        max_penalty=rec["penalty"],
         cost=rec["cost"],
         prediction_error=rec["pred"],
         tracking_error=rec["track"],
