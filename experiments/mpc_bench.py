@@ -4,13 +4,12 @@ For R19 C (the built-in default, 3 quadrotors) and the RAL20 doorway, each flown
 plant without disturbance, with the mpc defaults and with variants: the warm replans'
 penalties grown by ×1.1 per outer iteration (the cold start's growth; the default is
 `mpc.warm_penalty_scaling`), a fixed budget of outer iterations per replan, and cold replans
-(no warm start). Per row: replans, converged replans,
-the median warm replan's solve time after compilation and its rate, median outer iterations of
-the warm replans and of the same problems solved cold (the cold reference, from the same
-measured states), the largest cost gap of a converged warm replan over its cold solve, the
-load's final goal error closed loop and open loop (the first plan flown blind), and the
-compile time of the run. The doorway replans every 1 s (5 knots), which keeps its windows to
-a few lengths (one program each).
+(no warm start). Per row: replans, converged replans, the median warm replan's solve time
+after compilation and its rate, median outer iterations of the warm replans and of the same
+problems solved cold (the cold reference, from the same measured states), the largest cost gap
+of a converged warm replan over its cold solve, the load's final goal error closed loop and
+open loop (the first plan flown blind), and the compile time of the run. The doorway replans
+every 1 s (5 knots), which keeps its windows to a few lengths (one program each).
 
     python experiments/mpc_bench.py            # R19 C and the doorway (minutes)
     python experiments/mpc_bench.py --quick    # 3 replans of a small R19 B (tests)

@@ -142,9 +142,13 @@ def test_ral20_scaling_quick(tmp_path):
 
 
 def test_bench_quick():
-    import bench
+    """bench.py --quick in a fresh process: it compiles a dozen programs, and a test worker
+    that has compiled others before can run out of the kernel's memory maps (an abort inside
+    XLA's compiler, `common.child_json`)."""
+    import common
 
-    rows = bench.main(["--quick"])
+    rows, rc = common.child_json(ROOT / "experiments" / "bench.py", ["--quick"])
+    assert rc == 0 and rows is not None, rc
     methods = [r["method"] for r in rows]
     by = dict(zip(methods, rows))
     ipopt_rows = ["casadi+ipopt (loop)", "casadi+ipopt (2 processes)"]

@@ -452,7 +452,7 @@ def _run(config: Config, steps: int, progress, cold_reference: bool, S: int) -> 
                 ("viol", float(sol.max_violation)),
                 ("dual", float(sol.dual_residual)),
                 ("scale", float(sol.dual_scale)),
-                ("penalty", max(float(np.max(m, initial=0.0)) for m in jax.tree.leaves(sol.mu))),
+                ("penalty", max(float(np.max(x, initial=0.0)) for x in jax.tree.leaves(sol.mu))),
                 ("cost", float(sol.cost)),
                 ("pred", float(np.linalg.norm(XLf[i][-1, :d] - sol.XL[n, :d]))),
                 ("track", float(np.linalg.norm(xl[i][:d] - ref))),
