@@ -17,6 +17,7 @@ issue's criterion: converged with both stop tests and a gap of at most 1 %.
 
     python experiments/generated_teams.py [--out FILE.md] [--json FILE]   # 12 teams
     python experiments/generated_teams.py --quick        # the first team, 40 outer iterations
+    python experiments/generated_teams.py --set solver.penalty_hold_iterations=0  # a lever on every team
 """
 
 from __future__ import annotations
@@ -46,11 +47,20 @@ def _row(team, method, sol=None, **fields):
     return dict(team=team.name, method=method, **fields)
 
 
-def run_team(team, quick: bool) -> list[dict]:
-    """ADMM, the cold joint solve and the joint solve from ADMM's plan on one team."""
+def _overrides(sets) -> dict:
+    """'section.key=value' strings as {(section, key): value} (`jaxadmm.load_config`'s)."""
+    from jaxadmm.app.config import parse_override
+
+    return {(sec, key): value for sec, key, value in map(parse_override, sets)}
+
+
+def run_team(team, quick: bool, sets=()) -> list[dict]:
+    """ADMM, the cold joint solve and the joint solve from ADMM's plan on one team. sets:
+    'section.key=value' overrides applied after the team's own keys."""
     import jaxadmm
 
-    config = common.load(team.base, overrides=team.overrides, quick=QUICK if quick else None)
+    overrides = {**team.overrides, **_overrides(sets)}
+    config = common.load(team.base, overrides=overrides, quick=QUICK if quick else None)
     admm = jaxadmm.solve(config, "admm")
     cold = jaxadmm.solve(config, "joint")
     warm = common.joint_solve(config, admm.load_controls, admm.agent_controls)
@@ -96,7 +106,7 @@ HEADER = [
 ]
 
 
-def report(rows, quick: bool) -> str:
+def report(rows, quick: bool, sets=()) -> str:
     """The Markdown report: how it was run, the table and the counts."""
     admm = [r for r in rows if r["method"] == "admm"]
     cold = [r for r in rows if r["method"] == "joint, cold"]
@@ -104,13 +114,15 @@ def report(rows, quick: bool) -> str:
     lines = [
         "# The defaults on generated teams",
         "",
-        f"Command: `python experiments/generated_teams.py{' --quick' if quick else ''}`. "
+        f"Command: `python experiments/generated_teams.py{' --quick' if quick else ''}"
+        f"{''.join(f' --set {t}' for t in sets)}`. "
         f"Date: {datetime.date.today().isoformat()}. Machine: {platform.machine()}, "
         f"{platform.system()}, Python {platform.python_version()}, float64, CPU.",
         "",
         common.markdown_table(HEADER, [_fmt(r) for r in rows]),
         "",
-        f"ADMM with the default settings: {sum(r['converged'] for r in admm)} of {teams} "
+        f"ADMM with the default settings{''.join(f', {t}' for t in sets)}: "
+        f"{sum(r['converged'] for r in admm)} of {teams} "
         f"converged, {sum(r['within_1pct'] for r in admm)} of {teams} within 1 % of the best "
         f"joint optimum; the cold joint solve: {sum(r['converged'] for r in cold)} of {teams} "
         f"converged, {sum(r['within_1pct'] for r in cold)} within 1 %.",
@@ -123,13 +135,27 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="the first team, 40 outer iterations")
     ap.add_argument("--out", help="write the Markdown report here")
     ap.add_argument("--json", help="write the rows as JSON here")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="an override applied to every team after its own keys (repeatable)",
+    )
     args = ap.parse_args(argv)
     teams = common.generated_teams()[: 1 if args.quick else None]
+    from jaxadmm.app.config import ConfigError
+
+    for team in teams:  # every override checked on every team before the first solve
+        try:
+            common.load(team.base, overrides={**team.overrides, **_overrides(args.set)})
+        except ConfigError as e:
+            ap.error(str(e))
     rows = []
     for team in teams:
-        rows += run_team(team, args.quick)
+        rows += run_team(team, args.quick, args.set)
         print(common.markdown_table(HEADER, [_fmt(r) for r in rows[-3:]]), flush=True)
-    text = report(rows, args.quick)
+    text = report(rows, args.quick, args.set)
     if args.out:
         with open(args.out, "w") as f:
             f.write(text)

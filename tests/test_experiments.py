@@ -158,6 +158,19 @@ def test_generated_teams_quick(tmp_path):
     assert "| g00-" in text and "of 1 converged" in text
 
 
+def test_generated_teams_set_is_checked_before_any_solve(tmp_path, capsys):
+    import generated_teams
+
+    assert generated_teams._overrides(["solver.penalty_hold_iterations=0"]) == {
+        ("solver", "penalty_hold_iterations"): 0
+    }
+    out = tmp_path / "teams.md"
+    with pytest.raises(SystemExit) as e:
+        generated_teams.main(["--out", str(out), "--set", "solver.penalty_hold=0"])
+    assert e.value.code == 2 and not out.exists()
+    assert "solver.penalty_hold: unknown key" in capsys.readouterr().err
+
+
 def test_penalty_study_quick():
     import penalty_study
 
