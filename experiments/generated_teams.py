@@ -54,12 +54,12 @@ def _overrides(sets) -> dict:
     return {(sec, key): value for sec, key, value in map(parse_override, sets)}
 
 
-def run_team(team, quick: bool, sets=()) -> list[dict]:
+def run_team(team, quick: bool, sets=None) -> list[dict]:
     """ADMM, the cold joint solve and the joint solve from ADMM's plan on one team. sets:
-    'section.key=value' overrides applied after the team's own keys."""
+    {(section, key): value} overrides applied after the team's own keys (`_overrides`)."""
     import jaxadmm
 
-    overrides = {**team.overrides, **_overrides(sets)}
+    overrides = {**team.overrides, **(sets or {})}
     config = common.load(team.base, overrides=overrides, quick=QUICK if quick else None)
     admm = jaxadmm.solve(config, "admm")
     cold = jaxadmm.solve(config, "joint")
@@ -146,14 +146,15 @@ def main(argv=None):
     teams = common.generated_teams()[: 1 if args.quick else None]
     from jaxadmm.app.config import ConfigError
 
-    for team in teams:  # every override checked on every team before the first solve
-        try:
-            common.load(team.base, overrides={**team.overrides, **_overrides(args.set)})
-        except ConfigError as e:
-            ap.error(str(e))
+    try:  # every override checked on every team before the first solve
+        sets = _overrides(args.set)
+        for team in teams:
+            common.load(team.base, overrides={**team.overrides, **sets})
+    except ConfigError as e:
+        ap.error(str(e))
     rows = []
     for team in teams:
-        rows += run_team(team, args.quick, args.set)
+        rows += run_team(team, args.quick, sets)
         print(common.markdown_table(HEADER, [_fmt(r) for r in rows[-3:]]), flush=True)
     text = report(rows, args.quick, args.set)
     if args.out:

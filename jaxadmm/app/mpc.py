@@ -45,6 +45,7 @@ from jaxadmm.core.status import Status
 from jaxadmm.team import admm, receding
 from jaxadmm.team import model as tm
 from jaxadmm.team import plant as pl
+from jaxadmm.team.duals import max_abs
 
 
 @dataclasses.dataclass
@@ -230,8 +231,9 @@ def _flyer(team: tm.Team, plant: str, integrator: str, substeps: int, batched: b
 
 def cold_config(config: Config) -> Config:
     """The config the closed loop's cold solves run with (the first plan, cold replans, the
-    cold references): `config` with `replan_config`'s Newton ratio and the config's own inner
-    caps. A cold start holds its penalties, where plain ADMM's inexact inner solves converge
+    cold references): `config`, where the Newton rows' ratio is automatic
+    (solver.newton_penalty_ratio 0), with NEWTON_RATIO_TENSION on either cable model, and
+    with the config's own inner caps. A cold start holds its penalties, where plain ADMM's inexact inner solves converge
     as in `jaxadmm solve`; the first plan's penalties and multipliers start the first warm
     replan, and with the force model's stiffer Newton rows they slow the warm replans."""
     if config.solver["newton_penalty_ratio"] == 0:
@@ -240,22 +242,17 @@ def cold_config(config: Config) -> Config:
 
 
 def replan_config(config: Config) -> Config:
-    """The config the closed loop's warm replans run with (`cold_config` for its cold
-    solves): `config`, where the inner caps are automatic
-    (solver.inner_max_iterations 0) with the caps of solved subproblems
-    (INNER_CAP_SENSITIVITY in every outer iteration) under either coordination, and where the
-    Newton rows' ratio is automatic (solver.newton_penalty_ratio 0) with NEWTON_RATIO_TENSION
-    on either cable model. A warm replan starts at the previous plan's penalties (floored at a
+    """The config the closed loop's warm replans run with: `cold_config(config)` (its Newton
+    ratio), where the inner caps are automatic (solver.inner_max_iterations 0) with the caps
+    of solved subproblems (INNER_CAP_SENSITIVITY in every outer iteration) under either
+    coordination. A warm replan starts at the previous plan's penalties (floored at a
     cold start's) with no hold: there plain ADMM's inexact inner solves let the loop diverge,
     and the force model's stiffer Newton rows, chosen for a cold start's hold, pin the blocks
     to the shifted plan and cost the closed loop its precision."""
-    s = config.solver
-    changes = {}
-    if s["inner_max_iterations"] == 0:
-        changes["inner_max_iterations"] = INNER_CAP_SENSITIVITY
-    if s["newton_penalty_ratio"] == 0:
-        changes["newton_penalty_ratio"] = NEWTON_RATIO_TENSION
-    return config.replace(solver=changes) if changes else config
+    config = cold_config(config)
+    if config.solver["inner_max_iterations"] == 0:
+        return config.replace(solver={"inner_max_iterations": INNER_CAP_SENSITIVITY})
+    return config
 
 
 def replan_static(config: Config, warm: bool) -> tuple:
@@ -452,7 +449,7 @@ def _run(config: Config, steps: int, progress, cold_reference: bool, S: int) -> 
                 ("viol", float(sol.max_violation)),
                 ("dual", float(sol.dual_residual)),
                 ("scale", float(sol.dual_scale)),
-                ("penalty", max(float(np.max(x, initial=0.0)) for x in jax.tree.leaves(sol.mu))),
+                ("penalty", float(max_abs(sol.mu))),
                 ("cost", float(sol.cost)),
                 ("pred", float(np.linalg.norm(XLf[i][-1, :d] - sol.XL[n, :d]))),
                 ("track", float(np.linalg.norm(xl[i][:d] - ref))),
