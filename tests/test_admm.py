@@ -123,6 +123,28 @@ def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
     np.testing.assert_allclose(sol.mu.eq.stage[..., :-1], 2.5e-3 * 16)
 
 
+def test_the_distance_rows_start_at_their_own_penalty_ratio():
+    config = jaxadmm.load_config(
+        CONFIGS / "r19_3di_3d.toml",
+        ["solver.distance_penalty_ratio=4", "solver.penalty_hold_iterations=2"],
+    )
+    settings = solver.admm_settings(config)
+    assert float(settings.distance_penalty_ratio) == 4.0
+    team, data, guess = build.from_config(config)
+    settings = settings._replace(penalty_scaling=2.0, penalty_max=1e300, constraint_tolerance=0.0)
+    mu = admm.init(team, data, guess.UL, guess.UA, settings, 4).state.mu
+    mu0, newton = float(settings.penalty_initial), float(settings.newton_penalty_ratio)
+    np.testing.assert_array_equal(mu.eq.stage[..., -1], 4 * mu0)  # the distance at every knot
+    np.testing.assert_array_equal(mu.eq.terminal, 4 * mu0)
+    np.testing.assert_array_equal(mu.eq.stage[..., :-1], newton * mu0)  # the Newton rows
+    np.testing.assert_array_equal(mu.eq.align, mu0)
+    np.testing.assert_array_equal(mu.ineq.pull, mu0)
+    # the schedule grows every row by the same factor: the ratio stays
+    sol = admm.solve(team, data, guess.UL, guess.UA, settings, max_outer_iterations=4)
+    np.testing.assert_allclose(sol.mu.eq.terminal, 4 * mu0 * 2**3)
+    np.testing.assert_allclose(sol.mu.eq.stage[:, 1:, :-1], newton * mu0 * 2**3)
+
+
 def test_the_first_knot_coupling_rows_take_their_penalty_ratio_from_the_second_iteration():
     config = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")  # cables along themselves
     team, data, guess = build.from_config(config)

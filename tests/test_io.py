@@ -416,6 +416,7 @@ def test_summary_from_solution_fields(tmp_path):
         "inner_caps",
         "newton_penalty_ratio",
         "first_knot_penalty_ratio",
+        "distance_penalty_ratio",
         "agent_start",
         "retry",
         "outer_iterations",
@@ -443,6 +444,7 @@ def test_summary_from_solution_fields(tmp_path):
     assert out["agent_start"] == "rollout"  # the tension model's automatic start
     assert joint["inner_caps"] is None and joint["first_knot_penalty_ratio"] is None
     assert joint["newton_penalty_ratio"] is None
+    assert out["distance_penalty_ratio"] == 1.0 and joint["distance_penalty_ratio"] is None
     assert joint["agent_start"] is None
     assert out["retry"] is None  # one solve
     assert (out["model"]["num_agents"], out["model"]["N"]) == (b, N)

@@ -207,6 +207,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
             f"penalty_initial (0: automatic, {NEWTON_RATIO_FORCE:g} on the force model, "
             f"{NEWTON_RATIO_TENSION:g} on the tension model)",
         ),
+        "distance_penalty_ratio": F(
+            "float",
+            1.0,
+            **POS,
+            doc="ADMM: initial penalty of the cable-distance rows (every stage knot's and the "
+            "terminal one) relative to penalty_initial",
+        ),
         "first_knot_penalty_ratio": F(
             "float",
             0.0,

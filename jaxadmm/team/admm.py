@@ -91,7 +91,10 @@ class Settings(NamedTuple):
     multipliers, `duals.dual_scale`).
     inner_iterations / inner_first_iterations: iLQR caps per subproblem and outer iteration.
     newton_penalty_ratio: the initial penalty of the Newton rows (force or tension equality of
-    each cable) is penalty_initial·ratio; every other row starts at penalty_initial.
+    each cable) is penalty_initial·ratio.
+    distance_penalty_ratio: the initial penalty of the cable-distance rows (the stage rows'
+    last column and the terminal distance) is penalty_initial·ratio; every other row starts
+    at penalty_initial.
     first_knot_penalty_ratio: from the second outer iteration on, the first knot's coupling
     rows (stage, alignment, pull) have this times the second knot's penalty
     (`first_knot_profile`).
@@ -114,6 +117,7 @@ class Settings(NamedTuple):
     penalty_scaling: Any = 1.1
     penalty_max: Any = 1000.0
     newton_penalty_ratio: Any = 0.03
+    distance_penalty_ratio: Any = 1.0
     first_knot_penalty_ratio: Any = 1.0
     penalty_hold: Any = 50
     lambda_max: Any = 1e8
@@ -251,8 +255,9 @@ class State(loop.Loop):
 
 
 def initial_penalty(settings: Settings, coordination: str = "none"):
-    """μ₀ of every row but the Newton rows (those get μ₀·newton_penalty_ratio): penalty_initial,
-    or sensitivity_penalty_initial under coordination "sensitivity" (static). -> ()."""
+    """μ₀ of every row but the Newton and distance rows (those get μ₀ times their ratios):
+    penalty_initial, or sensitivity_penalty_initial under coordination "sensitivity"
+    (static). -> ()."""
     if coordination == "sensitivity":
         return settings.sensitivity_penalty_initial
     return settings.penalty_initial
@@ -260,12 +265,14 @@ def initial_penalty(settings: Settings, coordination: str = "none"):
 
 def initial_penalties(settings: Settings, c, coordination: str = "none"):
     """μ₀ of every row, shaped like the constraint values c (`Duals`): `initial_penalty`, the
-    Newton rows (the stage rows but the last column, the distance) times
-    newton_penalty_ratio."""
+    Newton rows (the stage rows but the last column) times newton_penalty_ratio, the distance
+    rows (the stage rows' last column, the terminal distance) times distance_penalty_ratio."""
     mu0 = jax.tree.map(lambda a: jnp.full_like(a, initial_penalty(settings, coordination)), c)
     stage = mu0.eq.stage
     stage = stage.at[..., :-1].set(stage[..., :-1] * settings.newton_penalty_ratio)
-    return mu0._replace(eq=mu0.eq._replace(stage=stage))
+    stage = stage.at[..., -1].set(stage[..., -1] * settings.distance_penalty_ratio)
+    terminal = mu0.eq.terminal * settings.distance_penalty_ratio
+    return mu0._replace(eq=mu0.eq._replace(stage=stage, terminal=terminal))
 
 
 def first_knot_profile(mu, settings: Settings):
