@@ -12,6 +12,7 @@ import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.app import results as io
 from jaxadmm.app import solve as solver
+from jaxadmm.app.config import DISTANCE_RATIO_FORCE
 from jaxadmm.core import ilqr
 from jaxadmm.core.status import Status
 from jaxadmm.team import admm, duals, presolve, subproblems
@@ -124,6 +125,10 @@ def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
 
 
 def test_the_distance_rows_start_at_their_own_penalty_ratio():
+    force = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
+    tension = jaxadmm.load_config(CONFIGS / "ral20_doorway.toml")
+    assert float(solver.admm_settings(force).distance_penalty_ratio) == DISTANCE_RATIO_FORCE
+    assert force.distance_ratio() == DISTANCE_RATIO_FORCE > tension.distance_ratio() == 1.0
     config = jaxadmm.load_config(
         CONFIGS / "r19_3di_3d.toml",
         ["solver.distance_penalty_ratio=4", "solver.penalty_hold_iterations=2"],

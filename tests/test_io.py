@@ -444,7 +444,8 @@ def test_summary_from_solution_fields(tmp_path):
     assert out["agent_start"] == "rollout"  # the tension model's automatic start
     assert joint["inner_caps"] is None and joint["first_knot_penalty_ratio"] is None
     assert joint["newton_penalty_ratio"] is None
-    assert out["distance_penalty_ratio"] == 1.0 and joint["distance_penalty_ratio"] is None
+    assert out["distance_penalty_ratio"] == 1.0  # the tension model: uniform distance rows
+    assert joint["distance_penalty_ratio"] is None
     assert joint["agent_start"] is None
     assert out["retry"] is None  # one solve
     assert (out["model"]["num_agents"], out["model"]["N"]) == (b, N)

@@ -17,7 +17,12 @@ import numpy as np
 import pytest
 
 from jaxadmm.app import build, cli, mpc, mpc_results, solve
-from jaxadmm.app.config import NEWTON_RATIO_FORCE, NEWTON_RATIO_TENSION, load_config
+from jaxadmm.app.config import (
+    DISTANCE_RATIO_FORCE,
+    NEWTON_RATIO_FORCE,
+    NEWTON_RATIO_TENSION,
+    load_config,
+)
 from jaxadmm.core.status import Status
 from jaxadmm.team import plant as pl
 from jaxadmm.team import receding
@@ -332,7 +337,11 @@ def test_replans_solve_their_subproblems_where_the_caps_are_automatic():
     # warm replans start at the previous plan's penalties: inexact inner solves diverge there
     assert r.inner_caps("admm") == (100, 100)
     assert mpc.replan_static(r, True) == mpc.replan_static(c, True)  # one static loop bound
-    explicit = config("solver.inner_max_iterations=7", "solver.newton_penalty_ratio=0.5")
+    explicit = config(
+        "solver.inner_max_iterations=7",
+        "solver.newton_penalty_ratio=0.5",
+        "solver.distance_penalty_ratio=2",
+    )
     assert mpc.replan_config(explicit) is explicit
 
 
@@ -346,6 +355,9 @@ def test_replans_keep_the_softer_newton_rows_where_the_ratio_is_automatic():
     assert mpc.replan_static(r, True) == mpc.replan_static(c, True)  # numbers, not statics
     fixed = mpc.replan_config(config("solver.newton_penalty_ratio=0.2"))
     assert fixed.newton_ratio() == 0.2  # an explicit value holds
+    # the closed loop keeps uniform distance rows where their ratio is automatic
+    assert c.distance_ratio() == DISTANCE_RATIO_FORCE and r.distance_ratio() == 1.0
+    assert mpc.cold_config(c).distance_ratio() == 1.0
 
 
 def test_plants_are_named_once():

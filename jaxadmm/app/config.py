@@ -62,6 +62,11 @@ FIRST_KNOT_RATIO_FORCE = 10.0
 # the softer ratio keeps the held iterations in the better basin
 NEWTON_RATIO_FORCE = 0.1
 NEWTON_RATIO_TENSION = 0.03
+# the cable-distance rows' initial penalty relative to penalty_initial where
+# solver.distance_penalty_ratio is 0 (automatic): stiffer on the force model, where at the held
+# penalties an agent can otherwise sit on the load (a collapsed cable zeroes the direction
+# rows) and the hold converges more slowly; uniform on the tension model, which it slows
+DISTANCE_RATIO_FORCE = 5.0
 
 
 class ConfigError(ValueError):
@@ -209,10 +214,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
         "distance_penalty_ratio": F(
             "float",
-            1.0,
-            **POS,
+            0.0,
+            low=0.0,
             doc="ADMM: initial penalty of the cable-distance rows (every stage knot's and the "
-            "terminal one) relative to penalty_initial",
+            f"terminal one) relative to penalty_initial (0: automatic, {DISTANCE_RATIO_FORCE:g} "
+            "on the force model, 1 on the tension model)",
         ),
         "first_knot_penalty_ratio": F(
             "float",
@@ -709,6 +715,12 @@ class Config:
         return self._by_cable_model(
             "newton_penalty_ratio", 0.0, NEWTON_RATIO_FORCE, NEWTON_RATIO_TENSION
         )
+
+    def distance_ratio(self) -> float:
+        """ADMM's initial penalty ratio of the cable-distance rows (`admm.initial_penalties`):
+        solver.distance_penalty_ratio, where 0 is DISTANCE_RATIO_FORCE on the force model and
+        1 on the tension model."""
+        return self._by_cable_model("distance_penalty_ratio", 0.0, DISTANCE_RATIO_FORCE, 1.0)
 
     def first_knot_ratio(self) -> float:
         """ADMM's penalty ratio of the first knot's coupling rows (`admm.first_knot_profile`):

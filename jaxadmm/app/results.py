@@ -232,7 +232,7 @@ def summary(solution) -> dict:
         "inner_caps": list(config.inner_caps(solution.method)) if admm_method else None,
         "newton_penalty_ratio": config.newton_ratio() if admm_method else None,
         "first_knot_penalty_ratio": config.first_knot_ratio() if admm_method else None,
-        "distance_penalty_ratio": config.solver["distance_penalty_ratio"] if admm_method else None,
+        "distance_penalty_ratio": config.distance_ratio() if admm_method else None,
         # the quadrotors' start after ADMM's presolve (point masses start carried either way);
         # None without a presolve and for the joint and rounds methods
         "agent_start": kept_start(solution) if admm_method and config.solver["presolve"] else None,
