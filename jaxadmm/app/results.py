@@ -227,8 +227,8 @@ def summary(solution) -> dict:
         "method": solution.method,
         "coordination": config.coordination(solution.method),
         "coordination_fallback": getattr(solution, "coordination_fallback", None),
-        # ADMM's resolved iLQR caps [every outer iteration, the first], Newton-row,
-        # first-knot and distance-row ratios; None for the joint and rounds methods (settings of their own)
+        # ADMM's resolved iLQR caps [every outer iteration, the first], Newton-row, first-knot
+        # and distance-row ratios; None for the joint and rounds methods (settings of their own)
         "inner_caps": list(config.inner_caps(solution.method)) if admm_method else None,
         "newton_penalty_ratio": config.newton_ratio() if admm_method else None,
         "first_knot_penalty_ratio": config.first_knot_ratio() if admm_method else None,
