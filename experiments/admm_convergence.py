@@ -5,8 +5,8 @@ whether the plan is flyable.
 Problems: R19 A, B, C (configs/r19_*.toml), RAL20 doorway and slot, RAL20 point-to-point with
 L = 3, 9 and 15 quadrotors. Every row is ADMM (method "admm", sequential, unless the row is the
 order lever), with `solver.max_outer_iterations = 300` and `solver.dual_tolerance = 1e-3` (the
-dual test on; r19_2di_2d and the RAL20 configs ship with method "joint" and are solved with ADMM
-and their configs' ADMM settings here all the same). "defaults" is that baseline; every
+dual test on; the RAL20 configs ship with method "joint" and are solved with ADMM and their
+configs' ADMM settings here all the same). "defaults" is that baseline; every
 other row changes ONE lever relative to it (turned off where the config has it on, on where it
 has it off; the setting column reads "config's -> row's"):
 

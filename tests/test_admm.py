@@ -12,10 +12,10 @@ import jaxadmm
 from jaxadmm.app import build
 from jaxadmm.app import results as io
 from jaxadmm.app import solve as solver
-from jaxadmm.app.config import DISTANCE_RATIO_FORCE
+from jaxadmm.app.config import DISTANCE_RATIO_FORCE, GOAL_RATIO_FORCE
 from jaxadmm.core import ilqr
 from jaxadmm.core.status import Status
-from jaxadmm.team import admm, duals, presolve, subproblems
+from jaxadmm.team import admm, duals, joint, presolve, subproblems
 from jaxadmm.team import model as tm
 
 # the R19 tuned schedule of experiments/reproduce_r19.py: small penalties held for 50 outer
@@ -148,6 +148,66 @@ def test_the_distance_rows_start_at_their_own_penalty_ratio():
     sol = admm.solve(team, data, guess.UL, guess.UA, settings, max_outer_iterations=4)
     np.testing.assert_allclose(sol.mu.eq.terminal, 4 * mu0 * 2**3)
     np.testing.assert_allclose(sol.mu.eq.stage[:, 1:, :-1], newton * mu0 * 2**3)
+
+
+def test_the_goal_rows_start_at_their_own_penalty_ratio_and_the_split_s_penalty_ignores_them():
+    force = jaxadmm.load_config(CONFIGS / "r19_2di_2d.toml")  # every body has a terminal goal
+    tension = jaxadmm.load_config(CONFIGS / "ral20_doorway.toml")  # the load has one
+    assert float(solver.admm_settings(force).goal_penalty_ratio) == GOAL_RATIO_FORCE
+    assert force.goal_ratio() == GOAL_RATIO_FORCE > tension.goal_ratio() == 1.0
+    config = jaxadmm.load_config(
+        CONFIGS / "r19_2di_2d.toml",
+        ["solver.goal_penalty_ratio=300", "solver.penalty_hold_iterations=2"],
+    )
+    settings = solver.admm_settings(config)
+    assert float(settings.goal_penalty_ratio) == 300.0
+    team, data, guess = build.from_config(config)
+    settings = settings._replace(penalty_scaling=2.0, penalty_max=1e300, constraint_tolerance=0.0)
+    mu = admm.init(team, data, guess.UL, guess.UA, settings, 4).state.mu
+    mu0, distance = float(settings.penalty_initial), config.distance_ratio()
+    assert mu.eq.goal_load.shape == (team.load.nx,) and mu.eq.goal_agents.shape[1] > 0
+    np.testing.assert_array_equal(mu.eq.goal_load, 300 * mu0)
+    np.testing.assert_array_equal(mu.eq.goal_agents, 300 * mu0)
+    np.testing.assert_array_equal(mu.eq.terminal, distance * mu0)  # the coupling rows: as before
+    np.testing.assert_array_equal(mu.eq.align, mu0)
+    sol = admm.solve(team, data, guess.UL, guess.UA, settings, max_outer_iterations=4)
+    np.testing.assert_allclose(sol.mu.eq.goal_agents, 300 * mu0 * 2**3)  # grown with the rest
+    # the recorded penalty is the split's, the largest coupling row (the distance rows; from
+    # the second outer iteration the first knot's at ten times the second's), not the goal
+    # rows' larger one
+    expected = distance * mu0 * np.array([1, 10, 20, 40])
+    np.testing.assert_allclose(sol.history.penalty, expected)
+
+
+def test_r19_a_with_the_defaults_converges_at_the_joint_optimum_from_its_own_plan():
+    # R19 A (every body has a terminal goal): with the goal rows held as soft as the coupling
+    # rows ADMM ended at the iteration cap 3-5 % above the optimum; near-hard from the start
+    # (the force model's automatic goal ratio) it converges there
+    config = jaxadmm.load_config(CONFIGS / "r19_2di_2d.toml")
+    assert config.solver["method"] == "admm"
+    sol = jaxadmm.solve(config)
+    assert sol.converged and sol.max_violation <= 1e-4
+    assert set(sol.stop_tests) == {"primal", "dual"}
+    assert all(t["passed"] for t in sol.stop_tests.values())
+    assert sol.outer_iterations < config.solver["max_outer_iterations"]
+    np.testing.assert_allclose(sol.load_states[-1, :2], [10.0, 0.0], atol=1e-4)
+    # the independent reference: the joint AL-iLQR started from ADMM's controls (the cold
+    # joint solve from the config's guess ends at a local optimum 8.7 % above)
+    team, data, _ = build.from_config(config)
+    s = config.solver
+    _, XL, UL, XA, UA = joint.solve(
+        team,
+        data,
+        jnp.asarray(sol.load_controls),
+        jnp.asarray(sol.agent_controls),
+        solver.joint_settings(config),
+        max_outer_iterations=s["max_outer_iterations"],
+        inner_max_iterations=s["joint_inner_max_iterations"],
+    )
+    best = float(tm.team_cost(team, data, XL, UL, XA, UA))
+    assert abs(sol.cost - best) <= 1e-2 * best  # measured 145.623498 against 145.623060
+    cold = jaxadmm.solve(config, "joint")
+    assert cold.converged and sol.cost < cold.cost
 
 
 def test_the_first_knot_coupling_rows_take_their_penalty_ratio_from_the_second_iteration():

@@ -937,6 +937,8 @@ def _report_sets(*schedule):
     undone = [
         "solver.newton_penalty_ratio=1.0",
         "solver.first_knot_penalty_ratio=1.0",
+        "solver.distance_penalty_ratio=1.0",
+        "solver.goal_penalty_ratio=1.0",
         "solver.penalty_hold_iterations=0",
         "solver.penalty_max=1e8",
         "solver.presolve=false",
@@ -954,6 +956,8 @@ SHIPPED_OVERLAYS = {
         [
             "solver.penalty_initial=1e-2",
             "solver.newton_penalty_ratio=0.03",
+            "solver.distance_penalty_ratio=1.0",
+            "solver.goal_penalty_ratio=1.0",
             "solver.penalty_hold_iterations=50",
             "solver.penalty_scaling=1.3",
             "solver.penalty_max=100",
@@ -985,6 +989,8 @@ SHIPPED_OVERLAYS = {
             "solver.penalty_initial=1.0",
             "solver.newton_penalty_ratio=1.0",
             "solver.first_knot_penalty_ratio=1.0",
+            "solver.distance_penalty_ratio=1.0",
+            "solver.goal_penalty_ratio=1.0",
             "solver.penalty_hold_iterations=0",
             "solver.penalty_scaling=2.0",
             "solver.penalty_max=100.0",

@@ -38,6 +38,19 @@ def test_max_violation_max_abs_and_dual_residual():
     assert float(duals.dual_residual(mu, c, c_half)) == 2.0 * eq
 
 
+def test_the_coupling_penalty_ignores_the_goal_and_inequality_rows():
+    mu = jax.tree.map(lambda a: jnp.full_like(a, 0.5), example())
+    assert float(duals.coupling_penalty(mu)) == 0.5
+    big = mu._replace(
+        eq=mu.eq._replace(goal_agents=mu.eq.goal_agents * 1e3),
+        ineq=jax.tree.map(lambda a: a * 1e3, mu.ineq),
+    )
+    assert float(duals.max_abs(big)) == 500.0
+    assert float(duals.coupling_penalty(big)) == 0.5  # the split's penalty
+    stiff = mu._replace(eq=mu.eq._replace(align=mu.eq.align.at[0, 1, 2].set(7.0)))
+    assert float(duals.coupling_penalty(stiff)) == 7.0
+
+
 def test_update_multipliers_clips_equalities_and_projects_inequalities():
     c = example(1)
     lam = jax.tree.map(jnp.zeros_like, c)

@@ -417,6 +417,7 @@ def test_summary_from_solution_fields(tmp_path):
         "newton_penalty_ratio",
         "first_knot_penalty_ratio",
         "distance_penalty_ratio",
+        "goal_penalty_ratio",
         "agent_start",
         "retry",
         "outer_iterations",
@@ -446,6 +447,8 @@ def test_summary_from_solution_fields(tmp_path):
     assert joint["newton_penalty_ratio"] is None
     assert out["distance_penalty_ratio"] == 1.0  # the tension model: uniform distance rows
     assert joint["distance_penalty_ratio"] is None
+    assert out["goal_penalty_ratio"] == 1.0  # the tension model: uniform goal rows
+    assert joint["goal_penalty_ratio"] is None
     assert joint["agent_start"] is None
     assert out["retry"] is None  # one solve
     assert (out["model"]["num_agents"], out["model"]["N"]) == (b, N)

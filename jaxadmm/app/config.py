@@ -67,6 +67,11 @@ NEWTON_RATIO_TENSION = 0.03
 # penalties an agent can otherwise sit on the load (a collapsed cable zeroes the direction
 # rows) and the hold converges more slowly; uniform on the tension model, which it slows
 DISTANCE_RATIO_FORCE = 5.0
+# the terminal goal rows' initial penalty relative to penalty_initial where
+# solver.goal_penalty_ratio is 0 (automatic): near-hard from the start on the force model, where
+# goals held soft let the bodies end apart and their multipliers then fight the coupling;
+# uniform on the tension model, where it is mixed
+GOAL_RATIO_FORCE = 3000.0
 
 
 class ConfigError(ValueError):
@@ -218,6 +223,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
             low=0.0,
             doc="ADMM: initial penalty of the cable-distance rows (every stage knot's and the "
             f"terminal one) relative to penalty_initial (0: automatic, {DISTANCE_RATIO_FORCE:g} "
+            "on the force model, 1 on the tension model)",
+        ),
+        "goal_penalty_ratio": F(
+            "float",
+            0.0,
+            low=0.0,
+            doc="ADMM: initial penalty of the bodies' terminal goal rows (terminal_goal, "
+            f"load_terminal_goal) relative to penalty_initial (0: automatic, {GOAL_RATIO_FORCE:g} "
             "on the force model, 1 on the tension model)",
         ),
         "first_knot_penalty_ratio": F(
@@ -721,6 +734,12 @@ class Config:
         solver.distance_penalty_ratio, where 0 is DISTANCE_RATIO_FORCE on the force model and
         1 on the tension model."""
         return self._by_cable_model("distance_penalty_ratio", 0.0, DISTANCE_RATIO_FORCE, 1.0)
+
+    def goal_ratio(self) -> float:
+        """ADMM's initial penalty ratio of the terminal goal rows (`admm.initial_penalties`):
+        solver.goal_penalty_ratio, where 0 is GOAL_RATIO_FORCE on the force model and 1 on the
+        tension model."""
+        return self._by_cable_model("goal_penalty_ratio", 0.0, GOAL_RATIO_FORCE, 1.0)
 
     def first_knot_ratio(self) -> float:
         """ADMM's penalty ratio of the first knot's coupling rows (`admm.first_knot_profile`):

@@ -45,7 +45,7 @@ from jaxadmm.core.status import Status
 from jaxadmm.team import admm, receding
 from jaxadmm.team import model as tm
 from jaxadmm.team import plant as pl
-from jaxadmm.team.duals import max_abs
+from jaxadmm.team.duals import coupling_penalty
 
 
 @dataclasses.dataclass
@@ -456,7 +456,7 @@ def _run(config: Config, steps: int, progress, cold_reference: bool, S: int) -> 
                 ("viol", float(sol.max_violation)),
                 ("dual", float(sol.dual_residual)),
                 ("scale", float(sol.dual_scale)),
-                ("penalty", float(max_abs(sol.mu))),
+                ("penalty", float(coupling_penalty(sol.mu))),
                 ("cost", float(sol.cost)),
                 ("pred", float(np.linalg.norm(XLf[i][-1, :d] - sol.XL[n, :d]))),
                 ("track", float(np.linalg.norm(xl[i][:d] - ref))),

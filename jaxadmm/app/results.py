@@ -227,12 +227,14 @@ def summary(solution) -> dict:
         "method": solution.method,
         "coordination": config.coordination(solution.method),
         "coordination_fallback": getattr(solution, "coordination_fallback", None),
-        # ADMM's resolved iLQR caps [every outer iteration, the first], Newton-row, first-knot
-        # and distance-row ratios; None for the joint and rounds methods (settings of their own)
+        # ADMM's resolved iLQR caps [every outer iteration, the first], Newton-row, first-knot,
+        # distance-row and goal-row ratios; None for the joint and rounds methods (settings of
+        # their own)
         "inner_caps": list(config.inner_caps(solution.method)) if admm_method else None,
         "newton_penalty_ratio": config.newton_ratio() if admm_method else None,
         "first_knot_penalty_ratio": config.first_knot_ratio() if admm_method else None,
         "distance_penalty_ratio": config.distance_ratio() if admm_method else None,
+        "goal_penalty_ratio": config.goal_ratio() if admm_method else None,
         # the quadrotors' start after ADMM's presolve (point masses start carried either way);
         # None without a presolve and for the joint and rounds methods
         "agent_start": kept_start(solution) if admm_method and config.solver["presolve"] else None,

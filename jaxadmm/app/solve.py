@@ -100,6 +100,7 @@ def admm_settings(config: Config, method: str | None = None) -> admm.Settings:
         penalty_max=s["penalty_max"],
         newton_penalty_ratio=config.newton_ratio(),
         distance_penalty_ratio=config.distance_ratio(),
+        goal_penalty_ratio=config.goal_ratio(),
         first_knot_penalty_ratio=config.first_knot_ratio(),
         penalty_hold=s["penalty_hold_iterations"],
         inner=ilqr.Settings(cost_tolerance=s["inner_cost_tolerance"]),

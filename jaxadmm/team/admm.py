@@ -71,9 +71,9 @@ from jaxadmm.team.copies import extend_controls, model_controls
 from jaxadmm.team.duals import (
     Duals,
     constraint_values,
+    coupling_penalty,
     dual_residual,
     dual_scale,
-    max_abs,
     max_violation,
     update_multipliers,
 )
@@ -93,8 +93,10 @@ class Settings(NamedTuple):
     newton_penalty_ratio: the initial penalty of the Newton rows (force or tension equality of
     each cable) is penalty_initial·ratio.
     distance_penalty_ratio: the initial penalty of the cable-distance rows (the stage rows'
-    last column and the terminal distance) is penalty_initial·ratio; every other row starts
-    at penalty_initial.
+    last column and the terminal distance) is penalty_initial·ratio.
+    goal_penalty_ratio: the initial penalty of the bodies' terminal goal rows (x_N = x_goal,
+    `terminal_goal` or `load_goal`) is penalty_initial·ratio; every other row starts at
+    penalty_initial.
     first_knot_penalty_ratio: from the second outer iteration on, the first knot's coupling
     rows (stage, alignment, pull) have this times the second knot's penalty
     (`first_knot_profile`).
@@ -118,6 +120,7 @@ class Settings(NamedTuple):
     penalty_max: Any = 1000.0
     newton_penalty_ratio: Any = 0.03
     distance_penalty_ratio: Any = 1.0
+    goal_penalty_ratio: Any = 1.0
     first_knot_penalty_ratio: Any = 1.0
     penalty_hold: Any = 50
     lambda_max: Any = 1e8
@@ -138,9 +141,10 @@ class Settings(NamedTuple):
 
 class History(NamedTuple):
     """Per outer iteration (max_outer_iterations,), NaN past the end (inner_iterations: int32,
-    zero past the end): max_violation (= primal_residual), cost, penalty (the largest μ the
-    iteration used), primal_residual, dual_residual, cable_length_error (metres),
-    inner_iterations (the load's plus the slowest agent's iLQR passes), inner_statuses:
+    zero past the end): max_violation (= primal_residual), cost, penalty (the largest μ of
+    the coupling rows the iteration used, `duals.coupling_penalty`), primal_residual,
+    dual_residual, cable_length_error (metres), inner_iterations (the load's plus the slowest
+    agent's iLQR passes), inner_statuses:
     (len(Status),) int32 how many of the 1 + b subproblem solves ended with each `Status`."""
 
     max_violation: jax.Array
@@ -266,13 +270,20 @@ def initial_penalty(settings: Settings, coordination: str = "none"):
 def initial_penalties(settings: Settings, c, coordination: str = "none"):
     """μ₀ of every row, shaped like the constraint values c (`Duals`): `initial_penalty`, the
     Newton rows (the stage rows but the last column) times newton_penalty_ratio, the distance
-    rows (the stage rows' last column, the terminal distance) times distance_penalty_ratio."""
+    rows (the stage rows' last column, the terminal distance) times distance_penalty_ratio,
+    the terminal goal rows (goal_load, goal_agents) times goal_penalty_ratio."""
     mu0 = jax.tree.map(lambda a: jnp.full_like(a, initial_penalty(settings, coordination)), c)
     stage = mu0.eq.stage
     stage = stage.at[..., :-1].set(stage[..., :-1] * settings.newton_penalty_ratio)
     stage = stage.at[..., -1].set(stage[..., -1] * settings.distance_penalty_ratio)
     terminal = mu0.eq.terminal * settings.distance_penalty_ratio
-    return mu0._replace(eq=mu0.eq._replace(stage=stage, terminal=terminal))
+    goal_load = mu0.eq.goal_load * settings.goal_penalty_ratio
+    goal_agents = mu0.eq.goal_agents * settings.goal_penalty_ratio
+    return mu0._replace(
+        eq=mu0.eq._replace(
+            stage=stage, terminal=terminal, goal_load=goal_load, goal_agents=goal_agents
+        )
+    )
 
 
 def first_knot_profile(mu, settings: Settings):
@@ -402,7 +413,7 @@ def _coordinated(team, data, settings, args, mesh, s, i):
     n, b = team.dim, team.num_agents
     off = s.guard.at >= 0  # fallen back: plain ADMM's subproblems (both terms zero)
     w = sens.proximal_weight(
-        settings.sensitivity_weight, max_abs(s.mu), settings.sensitivity_penalty_initial
+        settings.sensitivity_weight, coupling_penalty(s.mu), settings.sensitivity_penalty_initial
     )
     w = jnp.where(off, 0.0, w)
     zero = jnp.zeros_like(s.XL[:, :n])
@@ -510,7 +521,7 @@ def _outer(
         & (dual <= settings.dual_tolerance * lam_scale)
         & ~inner_failed
     )
-    penalty = max_abs(s.mu)
+    penalty = coupling_penalty(s.mu)
     record = Trace(
         History(
             primal,

@@ -146,6 +146,12 @@ def coupling_rows(d: Duals) -> tuple:
     return (e.stage, e.terminal, e.copies, e.align)
 
 
+def coupling_penalty(mu: Duals):
+    """max μ over the coupling equality rows (`coupling_rows`): the penalty the split runs at,
+    whatever the bodies' own goal rows carry. -> ()."""
+    return _largest(tuple(_peak(jnp.abs(m)) for m in coupling_rows(mu)))
+
+
 def dual_residual(mu: Duals, c: Duals, c_half: Duals):
     """max |μ∘(c − c_half)| over the coupling equality rows (`coupling_rows`). -> ()."""
     return _largest(
