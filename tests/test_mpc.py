@@ -355,9 +355,9 @@ def test_replans_keep_the_softer_newton_rows_where_the_ratio_is_automatic():
     assert mpc.replan_static(r, True) == mpc.replan_static(c, True)  # numbers, not statics
     fixed = mpc.replan_config(config("solver.newton_penalty_ratio=0.2"))
     assert fixed.newton_ratio() == 0.2  # an explicit value holds
-    # the distance rows keep the config's resolved ratio (the force model's stiffer one)
-    assert c.distance_ratio() == r.distance_ratio() == DISTANCE_RATIO_FORCE
-    assert mpc.cold_config(c).distance_ratio() == DISTANCE_RATIO_FORCE
+    # the closed loop keeps uniform distance rows where their ratio is automatic
+    assert c.distance_ratio() == DISTANCE_RATIO_FORCE and r.distance_ratio() == 1.0
+    assert mpc.cold_config(c).distance_ratio() == 1.0
 
 
 def test_plants_are_named_once():

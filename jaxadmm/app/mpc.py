@@ -232,14 +232,20 @@ def _flyer(team: tm.Team, plant: str, integrator: str, substeps: int, batched: b
 def cold_config(config: Config) -> Config:
     """The config the closed loop's cold solves run with (the first plan, cold replans, the
     cold references): `config`, where the Newton rows' ratio is automatic
-    (solver.newton_penalty_ratio 0), with NEWTON_RATIO_TENSION on either cable model, and
-    with the config's own inner caps (the distance and goal rows' ratios as the config
-    resolves them). A cold start holds its penalties, where plain ADMM's inexact inner solves
-    converge as in `jaxadmm solve`; the first plan's penalties and multipliers start the first
-    warm replan, and with the force model's stiffer Newton rows they slow the warm replans."""
-    if config.solver["newton_penalty_ratio"] == 0:
-        return config.replace(solver={"newton_penalty_ratio": NEWTON_RATIO_TENSION})
-    return config
+    (solver.newton_penalty_ratio 0), with NEWTON_RATIO_TENSION on either cable model, where
+    the distance rows' ratio is automatic (solver.distance_penalty_ratio 0), with 1 on
+    either cable model, and with the config's own inner caps. A cold start holds its
+    penalties, where plain ADMM's inexact inner solves converge as in `jaxadmm solve`; the
+    first plan's penalties and multipliers start the first warm replan, and with the force
+    model's stiffer Newton rows they slow the warm replans (the closed loop was measured with
+    uniform distance rows)."""
+    s = config.solver
+    pinned = {}
+    if s["newton_penalty_ratio"] == 0:
+        pinned["newton_penalty_ratio"] = NEWTON_RATIO_TENSION
+    if s["distance_penalty_ratio"] == 0:
+        pinned["distance_penalty_ratio"] = 1.0
+    return config.replace(solver=pinned) if pinned else config
 
 
 def replan_config(config: Config) -> Config:
