@@ -124,20 +124,28 @@ def test_penalties_are_held_then_grow_and_newton_rows_start_smaller():
     np.testing.assert_allclose(sol.mu.eq.stage[..., :-1], 2.5e-3 * 16)
 
 
+def _doubling_from(name, rows, ratio):
+    """configs/NAME.toml with solver.ROWS_penalty_ratio = ratio and a hold of 2, its ADMM
+    settings (the ratio checked) doubling every penalty without a ceiling, and the initial
+    penalties. -> (config, settings, team, data, guess, mu)."""
+    config = jaxadmm.load_config(
+        CONFIGS / f"{name}.toml",
+        [f"solver.{rows}_penalty_ratio={ratio}", "solver.penalty_hold_iterations=2"],
+    )
+    settings = solver.admm_settings(config)
+    assert float(getattr(settings, f"{rows}_penalty_ratio")) == ratio
+    team, data, guess = build.from_config(config)
+    settings = settings._replace(penalty_scaling=2.0, penalty_max=1e300, constraint_tolerance=0.0)
+    mu = admm.init(team, data, guess.UL, guess.UA, settings, 4).state.mu
+    return config, settings, team, data, guess, mu
+
+
 def test_the_distance_rows_start_at_their_own_penalty_ratio():
     force = jaxadmm.load_config(CONFIGS / "r19_3di_3d.toml")
     tension = jaxadmm.load_config(CONFIGS / "ral20_doorway.toml")
     assert float(solver.admm_settings(force).distance_penalty_ratio) == DISTANCE_RATIO_FORCE
     assert force.distance_ratio() == DISTANCE_RATIO_FORCE > tension.distance_ratio() == 1.0
-    config = jaxadmm.load_config(
-        CONFIGS / "r19_3di_3d.toml",
-        ["solver.distance_penalty_ratio=4", "solver.penalty_hold_iterations=2"],
-    )
-    settings = solver.admm_settings(config)
-    assert float(settings.distance_penalty_ratio) == 4.0
-    team, data, guess = build.from_config(config)
-    settings = settings._replace(penalty_scaling=2.0, penalty_max=1e300, constraint_tolerance=0.0)
-    mu = admm.init(team, data, guess.UL, guess.UA, settings, 4).state.mu
+    config, settings, team, data, guess, mu = _doubling_from("r19_3di_3d", "distance", 4)
     mu0, newton = float(settings.penalty_initial), float(settings.newton_penalty_ratio)
     np.testing.assert_array_equal(mu.eq.stage[..., -1], 4 * mu0)  # the distance at every knot
     np.testing.assert_array_equal(mu.eq.terminal, 4 * mu0)
@@ -155,15 +163,7 @@ def test_the_goal_rows_start_at_their_own_penalty_ratio_and_the_split_s_penalty_
     tension = jaxadmm.load_config(CONFIGS / "ral20_doorway.toml")  # the load has one
     assert float(solver.admm_settings(force).goal_penalty_ratio) == GOAL_RATIO_FORCE
     assert force.goal_ratio() == GOAL_RATIO_FORCE > tension.goal_ratio() == 1.0
-    config = jaxadmm.load_config(
-        CONFIGS / "r19_2di_2d.toml",
-        ["solver.goal_penalty_ratio=300", "solver.penalty_hold_iterations=2"],
-    )
-    settings = solver.admm_settings(config)
-    assert float(settings.goal_penalty_ratio) == 300.0
-    team, data, guess = build.from_config(config)
-    settings = settings._replace(penalty_scaling=2.0, penalty_max=1e300, constraint_tolerance=0.0)
-    mu = admm.init(team, data, guess.UL, guess.UA, settings, 4).state.mu
+    config, settings, team, data, guess, mu = _doubling_from("r19_2di_2d", "goal", 300)
     mu0, distance = float(settings.penalty_initial), config.distance_ratio()
     assert mu.eq.goal_load.shape == (team.load.nx,) and mu.eq.goal_agents.shape[1] > 0
     np.testing.assert_array_equal(mu.eq.goal_load, 300 * mu0)
