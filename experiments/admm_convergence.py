@@ -3,7 +3,8 @@ reports status, outer and inner iterations, solve time, cost, the gap to the joi
 whether the plan is flyable.
 
 Problems: R19 A, B, C (configs/r19_*.toml), RAL20 doorway and slot, RAL20 point-to-point with
-L = 3, 9 and 15 quadrotors. Every row is ADMM (method "admm", sequential, unless the row is the
+L = 3, 9 and 15 quadrotors (`--problems` also takes any L from 3 to 15; `--levers` picks the
+levers, none for the defaults rows alone). Every row is ADMM (method "admm", sequential, unless the row is the
 order lever), with `solver.max_outer_iterations = 300` and `solver.dual_tolerance = 1e-3` (the
 dual test on; the RAL20 configs ship with method "joint" and are solved with ADMM and their
 configs' ADMM settings here all the same). "defaults" is that baseline; every
@@ -52,6 +53,8 @@ program it compiled, and the whole study would exceed the kernel's limit in one 
     python experiments/admm_convergence.py --quick        # R19 B: baseline and two levers
                                                           # (the tests)
     python experiments/admm_convergence.py --problems "R19 B" doorway [--json FILE]
+    python experiments/admm_convergence.py --problems "p2p L=4" "p2p L=5" --levers
+                                                          # the defaults rows only
 """
 
 from __future__ import annotations
@@ -79,10 +82,10 @@ PROBLEMS = {
     "R19 C": ("r19_3quad", {}),
     "doorway": ("ral20_doorway", {}),
     "slot": ("ral20_slot", {}),
-    "p2p L=3": ("ral20_p2p", {("problem", "num_agents"): 3}),
-    "p2p L=9": ("ral20_p2p", {("problem", "num_agents"): 9}),
-    "p2p L=15": ("ral20_p2p", {("problem", "num_agents"): 15}),
 }
+# point-to-point with L = 3 … 15 quadrotors; the table's own rows take L = 3, 9 and 15
+PROBLEMS.update({f"p2p L={L}": ("ral20_p2p", {("problem", "num_agents"): L}) for L in range(3, 16)})
+TABLE = ("R19 A", "R19 B", "R19 C", "doorway", "slot", "p2p L=3", "p2p L=9", "p2p L=15")
 MAX_OUTER = 300
 DUAL_TOLERANCE = 1e-3
 BASELINE = {
@@ -421,13 +424,13 @@ def report(rows, joints) -> str:
     )
 
 
-def run_children(labels, log=print):
-    """Each problem in its own process (this script with --problems LABEL, `common.child_json`:
-    the whole study compiles more programs than one process may map). -> (rows, joints,
-    failed labels)."""
+def run_children(labels, levers=LEVERS, log=print):
+    """Each problem in its own process (this script with --problems LABEL --levers ...,
+    `common.child_json`: the whole study compiles more programs than one process may map). ->
+    (rows, joints, failed labels)."""
     rows, joints, failed = [], [], []
     for label in labels:
-        out, rc = common.child_json(SCRIPT, ["--problems", label])
+        out, rc = common.child_json(SCRIPT, ["--problems", label, "--levers", *levers])
         if out is None:
             log(f"{label}: the child process failed (exit status {rc}); no rows")
             failed.append(label)
@@ -440,7 +443,20 @@ def run_children(labels, log=print):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="R19 B: defaults and two levers")
-    ap.add_argument("--problems", nargs="+", choices=tuple(PROBLEMS), default=tuple(PROBLEMS))
+    ap.add_argument(
+        "--problems",
+        nargs="+",
+        choices=tuple(PROBLEMS),
+        default=TABLE,
+        help="problems (default: the table's; any p2p L=3 … L=15)",
+    )
+    ap.add_argument(
+        "--levers",
+        nargs="*",
+        choices=LEVERS,
+        default=LEVERS,
+        help="levers (default: all; none: the defaults row and the joint optimum only)",
+    )
     ap.add_argument("--out", help="also write the tables (Markdown) to this file")
     ap.add_argument("--json", help="write the rows and joint optima (JSON) to this file")
     ap.add_argument(
@@ -454,9 +470,9 @@ def main(argv=None):
         label, levers = QUICK
         rows, joints = run((label,), levers)
     elif len(args.problems) == 1 or args.in_process:
-        rows, joints = run(args.problems)
+        rows, joints = run(args.problems, tuple(args.levers))
     else:
-        rows, joints, failed = run_children(args.problems)
+        rows, joints, failed = run_children(args.problems, tuple(args.levers))
     text = report(rows, joints)
     if failed:
         text += f"\nNo rows (the solve's process failed): {', '.join(failed)}\n"

@@ -37,7 +37,7 @@ def _base(label):
     return common.load(ac.PROBLEMS[label][0], overrides=ac.baseline_overrides(label))
 
 
-@pytest.mark.parametrize("label", tuple(ac.PROBLEMS))
+@pytest.mark.parametrize("label", ac.TABLE)
 def test_every_lever_changes_one_thing_and_keeps_the_budget(label):
     base = _base(label)
     assert base.solver["dual_tolerance"] == 1e-3
@@ -154,3 +154,11 @@ def test_quick_defaults_match_jaxadmm_solve(quick):
     assert sol.outer_iterations == rows[0]["outer"]
     assert sol.cost == pytest.approx(rows[0]["cost"], rel=1e-9)
     assert int(sol.history["inner_iterations"].sum()) == rows[0]["inner"]
+
+
+def test_every_point_to_point_team_from_3_to_15_is_a_problem():
+    assert [ac.PROBLEMS[f"p2p L={L}"][1][("problem", "num_agents")] for L in range(3, 16)] == list(
+        range(3, 16)
+    )
+    assert set(ac.TABLE) <= set(ac.PROBLEMS)
+    assert _base("p2p L=7").problem["num_agents"] == 7
