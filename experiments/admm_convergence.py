@@ -4,12 +4,12 @@ whether the plan is flyable.
 
 Problems: R19 A, B, C (configs/r19_*.toml), RAL20 doorway and slot, RAL20 point-to-point with
 L = 3, 9 and 15 quadrotors (`--problems` also takes any L from 3 to 15; `--levers` picks the
-levers, none for the defaults rows alone). Every row is ADMM (method "admm", sequential, unless the row is the
-order lever), with `solver.max_outer_iterations = 300` and `solver.dual_tolerance = 1e-3` (the
-dual test on; the RAL20 configs ship with method "joint" and are solved with ADMM and their
-configs' ADMM settings here all the same). "defaults" is that baseline; every
-other row changes ONE lever relative to it (turned off where the config has it on, on where it
-has it off; the setting column reads "config's -> row's"):
+levers, none for the defaults rows alone). Every row is ADMM (method "admm", sequential,
+unless the row is the order lever), with `solver.max_outer_iterations = 300` and
+`solver.dual_tolerance = 1e-3` (the dual test on; the RAL20 configs ship with method "joint"
+and are solved with ADMM and their configs' ADMM settings here all the same). "defaults" is
+that baseline; every other row changes ONE lever relative to it (turned off where the config
+has it on, on where it has it off; the setting column reads "config's -> row's"):
 
 1. penalty hold: solver.penalty_hold_iterations 50 <-> 0;
 2. Newton-row penalty: the resolved solver.newton_penalty_ratio (automatic: 0.1 on the force
